@@ -1,0 +1,36 @@
+//! The `capsimo` command-line tool: a thin layer over the capsimo crates that
+//! parses arguments, runs one command and maps errors to a non-zero exit code.
+
+mod cmd;
+
+use clap::{Parser, Subcommand};
+
+/// capsimo: how much fuel can a hybrid powertrain save at best?
+/// Simplifies a (black-box) dynamic vehicle model into quasi-static maps and
+/// finds the optimal power split over a drive cycle by dynamic programming.
+#[derive(Parser)]
+#[command(name = "capsimo", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// List the built-in drive cycles (name, duration, distance, max speed).
+    Cycles(cmd::cycles::Args),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Cycles(a) => cmd::cycles::run(a),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::from(1)
+        }
+    }
+}

@@ -1,0 +1,2 @@
+//! Deterministic dynamic programming (paper Section 3.9).
+#![forbid(unsafe_code)]

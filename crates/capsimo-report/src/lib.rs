@@ -1,0 +1,2 @@
+//! Reports: plots (SVG/PNG), report.html, result writers.
+#![forbid(unsafe_code)]

@@ -1,0 +1,81 @@
+//! The error type of the capsimo library: every variant names what is at fault.
+
+use std::path::PathBuf;
+
+/// Result alias of the capsimo library.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Errors of the capsimo library. Each variant carries the file, field, signal,
+/// grid index or time that a user needs to find the fault.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// A model reported a failure (the model's own error, wrapped with the call that failed).
+    #[error("model '{model}': {message}")]
+    Model { model: String, message: String },
+    /// A signal name that the model does not have.
+    #[error("model '{model}' has no signal named '{signal}'")]
+    UnknownSignal { model: String, signal: String },
+    /// A role the task needs is not bound in the interface spec.
+    #[error("role '{role}' ({what}) is not bound to any signal of model '{model}'")]
+    MissingRole { model: String, role: String, what: String },
+    /// A signal was used against its causality (e.g. writing an output).
+    #[error("signal '{signal}' of model '{model}' is {actual}, but it is used as {wanted}")]
+    Causality {
+        model: String,
+        signal: String,
+        actual: String,
+        wanted: String,
+    },
+    /// A model produced a non-finite value.
+    #[error("model '{model}' returned a non-finite value ({value}) for signal '{signal}' at t = {time_s} s")]
+    NonFinite {
+        model: String,
+        signal: String,
+        value: f64,
+        time_s: f64,
+    },
+    /// A value in a configuration (study, vehicle, spec) is invalid.
+    #[error("{file}: field '{field}': {message}")]
+    Config {
+        file: String,
+        field: String,
+        message: String,
+    },
+    /// A data file could not be parsed; `line` is 1-based, 0 when not known.
+    #[error("{}:{line}: {message}", file.display())]
+    Parse {
+        file: PathBuf,
+        line: usize,
+        message: String,
+    },
+    /// An I/O failure on a named file.
+    #[error("{}: {source}", file.display())]
+    Io {
+        file: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// Anything else, with a message that says what and where.
+    #[error("{0}")]
+    Other(String),
+}
+
+impl Error {
+    /// Convenience constructor for [`Error::Config`].
+    pub fn config(file: impl Into<String>, field: impl Into<String>, message: impl Into<String>) -> Self {
+        Error::Config {
+            file: file.into(),
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    /// Convenience constructor for [`Error::Io`].
+    pub fn io(file: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io {
+            file: file.into(),
+            source,
+        }
+    }
+}

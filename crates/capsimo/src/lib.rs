@@ -1,0 +1,11 @@
+//! capsimo: the method of Murgovski, Sjöberg & Fredriksson (2011) as a library.
+//!
+//! The crate knows nothing about the inside of any vehicle model: everything it
+//! learns, it learns through [`model::DynamicModel`], the black-box boundary.
+#![forbid(unsafe_code)]
+
+pub mod error;
+pub mod model;
+
+pub use error::{Error, Result};
+pub mod cycle;
