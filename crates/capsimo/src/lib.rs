@@ -6,6 +6,7 @@
 
 pub mod error;
 pub mod model;
+pub mod study;
 
 pub use error::{Error, Result};
 pub mod cycle;
