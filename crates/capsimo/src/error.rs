@@ -56,6 +56,16 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    /// A drive cycle name that is neither built in nor (where files are allowed) an existing file.
+    #[error("unknown drive cycle '{name}' (known: {known})")]
+    UnknownCycle { name: String, known: String },
+    /// A drive cycle breaks an invariant; `index` is the 0-based sample.
+    #[error("drive cycle '{cycle}', sample {index}: {message}")]
+    InvalidCycle {
+        cycle: String,
+        index: usize,
+        message: String,
+    },
     /// Anything else, with a message that says what and where.
     #[error("{0}")]
     Other(String),
