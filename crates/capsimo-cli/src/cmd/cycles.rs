@@ -1,4 +1,9 @@
-//! `capsimo cycles`: list the built-in drive cycles.
+//! `capsimo cycles`: list the built-in drive cycles with their summary figures.
+
+use std::io::Write;
+
+use anyhow::Context;
+use capsimo::cycle::{CycleInfo, DriveCycle};
 
 /// Arguments of `capsimo cycles`.
 #[derive(clap::Args)]
@@ -8,6 +13,81 @@ pub struct Args {
     pub json: bool,
 }
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("the cycle library is being written")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let infos = DriveCycle::builtin_names()
+        .iter()
+        .map(|n| {
+            DriveCycle::builtin(n)
+                .map(|c| c.info())
+                .with_context(|| format!("loading built-in cycle '{n}'"))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let text = if args.json {
+        format!("{}\n", serde_json::to_string_pretty(&infos)?)
+    } else {
+        table(&infos)
+    };
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        // `capsimo cycles | head` closing the pipe early is not an error.
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e).context("writing to stdout"),
+        _ => Ok(()),
+    }
+}
+
+/// An aligned text table: name left, figures right-aligned under their headers.
+fn table(infos: &[CycleInfo]) -> String {
+    const HEADERS: [&str; 5] = ["name", "duration s", "distance km", "max km/h", "avg km/h"];
+    let rows: Vec<[String; 5]> = infos
+        .iter()
+        .map(|i| {
+            [
+                i.name.clone(),
+                format!("{:.0}", i.duration_s),
+                format!("{:.3}", i.distance_km),
+                format!("{:.1}", i.max_speed_kmh),
+                format!("{:.1}", i.avg_speed_kmh),
+            ]
+        })
+        .collect();
+    let mut width = HEADERS.map(str::len);
+    for row in &rows {
+        for (w, cell) in width.iter_mut().zip(row) {
+            *w = (*w).max(cell.len());
+        }
+    }
+    let mut out = String::new();
+    let mut line = |cells: [&str; 5]| {
+        let mut s = format!("{:<w$}", cells[0], w = width[0]);
+        for (cell, w) in cells.iter().zip(width).skip(1) {
+            s.push_str(&format!("  {cell:>w$}"));
+        }
+        out.push_str(s.trim_end());
+        out.push('\n');
+    };
+    line(HEADERS);
+    for row in &rows {
+        line([&row[0], &row[1], &row[2], &row[3], &row[4]]);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn table_columns_line_up() {
+        let infos: Vec<CycleInfo> = ["nedc", "artemis_motorway_150"]
+            .iter()
+            .map(|n| DriveCycle::builtin(n).unwrap().info())
+            .collect();
+        let t = table(&infos);
+        let lines: Vec<&str> = t.lines().collect();
+        assert_eq!(lines.len(), 3);
+        assert!(lines[0].starts_with("name "));
+        // Right-aligned columns: every line has the same length.
+        assert!(lines.iter().all(|l| l.len() == lines[0].len()), "{t}");
+        assert!(lines[1].contains("11.013") && lines[1].contains("120.0"), "{t}");
+    }
 }
