@@ -10,3 +10,5 @@ pub mod study;
 
 pub use error::{Error, Result};
 pub mod cycle;
+pub mod map;
+pub mod simplify;
