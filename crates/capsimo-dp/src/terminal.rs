@@ -1,0 +1,60 @@
+//! Terminal conditions of the backward recursion: the penalty of paper eq. 20, an exact final-state
+//! window handled by boundary lines, or explicit values.
+
+/// The terminal cost-to-go `J_N`.
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub enum Terminal {
+    /// Paper eq. 20: `J_N(x) = Σ_d weight[d] (x_d - target[d])²`, `+inf` where some
+    /// `x_d ∉ [lower[d], upper[d]]`; evaluated at the grid nodes and interpolated linearly. All four
+    /// vectors have one entry per state dimension (discrete ones take index values; weight 0 ignores
+    /// a dimension). The final state is only approximately reached (a large weight tightens it).
+    Penalty {
+        target: Vec<f64>,
+        weight: Vec<f64>,
+        lower: Vec<f64>,
+        upper: Vec<f64>,
+    },
+    /// Exact final state for one continuous state: `x_N ∈ [lower, upper]` (`lower == upper` allowed)
+    /// with cost `weight (x_N - target)²` inside, enforced with the boundary-line method so that the
+    /// forward pass ends inside the window and interpolation next to the infeasible region is exact.
+    BoundaryLine {
+        lower: f64,
+        upper: f64,
+        target: f64,
+        weight: f64,
+    },
+    /// `J_N` at every grid state (linear index order of the grid), `+inf` = infeasible.
+    Values(Vec<f64>),
+}
+
+impl Terminal {
+    /// The penalty `Σ weight[d] (x_d - target[d])²` without bounds.
+    pub fn penalty(target: Vec<f64>, weight: Vec<f64>) -> Self {
+        let n = target.len();
+        Terminal::Penalty {
+            target,
+            weight,
+            lower: vec![f64::NEG_INFINITY; n],
+            upper: vec![f64::INFINITY; n],
+        }
+    }
+    /// Final state exactly `x_f` (boundary lines, one continuous state).
+    pub fn exact(x_f: f64) -> Self {
+        Terminal::BoundaryLine {
+            lower: x_f,
+            upper: x_f,
+            target: x_f,
+            weight: 0.0,
+        }
+    }
+    /// Final state anywhere in `[lower, upper]` at no cost (boundary lines, one continuous state).
+    pub fn window(lower: f64, upper: f64) -> Self {
+        Terminal::BoundaryLine {
+            lower,
+            upper,
+            target: 0.5 * (lower + upper),
+            weight: 0.0,
+        }
+    }
+}
