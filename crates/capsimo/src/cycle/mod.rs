@@ -310,6 +310,35 @@ impl DriveCycle {
         }
     }
 
+    /// The same reference sampled every `dt_s` [s] from 0 (linear
+    /// interpolation), for a time grid other than the file's. The last sample is
+    /// at the end of the cycle even when `dt_s` does not divide the duration, so
+    /// the duration is kept. `dt_s` must be finite and > 0.
+    pub fn resample(&self, dt_s: f64) -> Result<DriveCycle> {
+        self.validate()?;
+        if !(dt_s.is_finite() && dt_s > 0.0) {
+            return Err(Error::InvalidCycle {
+                cycle: self.name.clone(),
+                index: 0,
+                message: format!("resampling step {dt_s} s must be finite and > 0"),
+            });
+        }
+        let end_s = self.duration_s();
+        // The tolerance keeps e.g. 1180 / 0.1 from losing its last step to rounding.
+        let steps = (end_s / dt_s + 1e-9).floor() as usize;
+        let mut time_s: Vec<f64> = (0..=steps).map(|k| k as f64 * dt_s).collect();
+        if let Some(last) = time_s.last_mut() {
+            if end_s - *last > 1e-9 * dt_s {
+                time_s.push(end_s);
+            } else {
+                *last = end_s;
+            }
+        }
+        let speed_mps = time_s.iter().map(|&t| self.speed_at(t)).collect();
+        let slope_rad = time_s.iter().map(|&t| self.slope_at(t)).collect();
+        DriveCycle::new(self.name.clone(), time_s, speed_mps, slope_rad)
+    }
+
     /// Summary figures (name, duration, distance, max and average speed, samples).
     pub fn info(&self) -> CycleInfo {
         let duration_s = self.duration_s();

@@ -302,3 +302,22 @@ fn nedc_is_the_builtin_nedc() {
     assert_eq!(DriveCycle::nedc(), DriveCycle::builtin("nedc").unwrap());
     assert_eq!(DriveCycle::builtin_names().len(), 10);
 }
+
+#[test]
+fn resample_keeps_the_shape_and_the_end() {
+    let c = tri();
+    let r = c.resample(0.5).unwrap();
+    assert_eq!(r.len(), 41);
+    assert_eq!(r.duration_s(), 20.0);
+    assert!((r.distance_m() - 100.0).abs() < 1e-9);
+    assert!((r.slope_at(5.0) - 0.05).abs() < 1e-12);
+    let r = c.resample(3.0).unwrap();
+    assert_eq!(r.time_s, vec![0.0, 3.0, 6.0, 9.0, 12.0, 15.0, 18.0, 20.0]);
+    assert!((r.speed_mps[4] - 8.0).abs() < 1e-12);
+    let n = DriveCycle::nedc().resample(0.1).unwrap();
+    assert_eq!(n.len(), 11801);
+    assert_eq!(n.duration_s(), 1180.0);
+    assert!((n.distance_m() - DriveCycle::nedc().distance_m()).abs() < 1e-6);
+    assert!(c.resample(0.0).is_err());
+    assert!(c.resample(f64::NAN).is_err());
+}
