@@ -152,6 +152,19 @@ mod tests {
     }
 
     #[test]
+    fn wltc_phase_distances_match_gtr15() {
+        let c = load("wltc3b").unwrap();
+        let km = |a: usize, b: usize| (a..b).map(|i| 0.5 * (c.speed_mps[i] + c.speed_mps[i + 1])).sum::<f64>() / 1000.0;
+        // Low, Medium, High, Extra High phase ends at 589, 1022, 1477, 1800 s.
+        for ((a, b), want) in [(0, 589), (589, 1022), (1022, 1477), (1477, 1800)]
+            .into_iter()
+            .zip([3.095, 4.756, 7.162, 8.254])
+        {
+            assert!((km(a, b) - want).abs() < 0.0006, "phase {a}..{b}: {} km", km(a, b));
+        }
+    }
+
+    #[test]
     fn aliases_and_case_resolve() {
         for a in ["WLTC", "wltc_class3b", "Wltc-Class3b", " wltc3b "] {
             assert_eq!(load(a).unwrap().name, "wltc3b");

@@ -134,6 +134,11 @@ mod tests {
         assert!((kmh(4.0 * 195.0 + 336.0) - 120.0).abs() < 1e-9);
         assert!((kmh(4.0 * 195.0 + 341.5) - 120.0).abs() < 1e-9);
         assert_eq!(kmh(4.0 * 195.0 + 380.0), 0.0);
+        // Published part distances: ECE-15 1.013 km (ours 1.0146: R83 quotes a
+        // rounded theoretical figure), EUDC 6.955 km.
+        let km = |a: usize, b: usize| (a..b).map(|i| 0.5 * (c.speed_mps[i] + c.speed_mps[i + 1])).sum::<f64>() / 1000.0;
+        assert!((km(0, 195) - 1.013).abs() < 0.002, "ECE-15 {} km", km(0, 195));
+        assert!((km(780, 1180) - 6.955).abs() < 0.0005, "EUDC {} km", km(780, 1180));
         // The four urban cycles are identical.
         for k in 0..195 {
             for r in 1..4 {
