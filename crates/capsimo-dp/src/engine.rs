@@ -105,6 +105,7 @@ pub struct Solution {
     j: Vec<f64>,
     policy: Vec<u32>,
     lines: Option<Lines>,
+    terminal: Terminal,
 }
 
 /// One optimal trajectory of the generic engine.
@@ -444,6 +445,7 @@ pub fn backward_observed<P: Problem>(
         j,
         policy,
         lines,
+        terminal: terminal.clone(),
     })
 }
 
@@ -590,7 +592,12 @@ impl Solution {
             traj.stage_cost.push(c);
             traj.x.push(x.clone());
         }
-        traj.terminal_cost = self.value(self.stages, &x);
+        let interp = self.value(self.stages, &x);
+        traj.terminal_cost = if interp.is_finite() {
+            self.terminal.formula(&x).unwrap_or(interp)
+        } else {
+            interp
+        };
         traj.total_cost = traj.stage_cost.iter().sum::<f64>() + traj.terminal_cost;
         Ok(traj)
     }

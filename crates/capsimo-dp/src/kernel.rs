@@ -228,6 +228,7 @@ pub struct Solution1d {
     arg: Vec<u32>,
     feasible: Vec<Boundary>,
     seen_from_prev: Vec<Boundary>,
+    terminal: Terminal,
 }
 
 /// One optimal trajectory of a 1-D problem.
@@ -487,6 +488,7 @@ pub fn backward_1d<P: Problem1d>(p: &P, grid: &RegularGrid, terminal: &Terminal)
         arg,
         feasible,
         seen_from_prev: seen,
+        terminal: terminal.clone(),
     })
 }
 
@@ -586,7 +588,12 @@ impl Solution1d {
         }
         let mut fin = CostToGo1d::new(g);
         fin.rebuild(self.cost_to_go(self.stages), self.feasible[self.stages]);
-        traj.terminal_cost = fin.value(x);
+        let interp = fin.value(x);
+        traj.terminal_cost = if interp.is_finite() {
+            self.terminal.formula(&[x]).unwrap_or(interp)
+        } else {
+            interp
+        };
         traj.total_cost = traj.stage_cost.iter().sum::<f64>() + traj.terminal_cost;
         Ok(traj)
     }

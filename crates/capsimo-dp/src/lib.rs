@@ -71,3 +71,6 @@ pub use grid::{Dim, RegularGrid, StateGrid, MAX_CONTINUOUS_DIMS, SNAP};
 pub use kernel::{backward_1d, kernel_stage, CostLayout, Problem1d, Solution1d, StageTables, Trajectory1d};
 pub use line::{Boundary, CostToGo1d, INF_THRESHOLD};
 pub use terminal::Terminal;
+
+#[cfg(test)]
+mod tests;

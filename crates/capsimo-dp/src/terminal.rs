@@ -40,6 +40,11 @@ impl Terminal {
         }
     }
     /// Final state exactly `x_f` (boundary lines, one continuous state).
+    ///
+    /// With a finite control set only states from which some control sequence lands exactly on
+    /// `x_f` are feasible: right for lattice problems (transitions onto grid nodes). For continuous
+    /// dynamics (a SOC) use [`Terminal::window`] with a half-width at least half the spacing of the
+    /// landings of neighbouring controls, else the feasible set falls apart into patches.
     pub fn exact(x_f: f64) -> Self {
         Terminal::BoundaryLine {
             lower: x_f,
@@ -55,6 +60,26 @@ impl Terminal {
             upper,
             target: 0.5 * (lower + upper),
             weight: 0.0,
+        }
+    }
+}
+
+impl Terminal {
+    /// The terminal cost formula at an arbitrary state, ignoring bounds (`None` for [`Terminal::Values`]).
+    /// The forward passes report it where the interpolated `J_N` is finite, so that a trajectory's
+    /// cost is the true cost of what it did rather than a grid interpolation.
+    pub(crate) fn formula(&self, x: &[f64]) -> Option<f64> {
+        match self {
+            Terminal::Penalty { target, weight, .. } => Some(
+                x.iter()
+                    .zip(target)
+                    .zip(weight)
+                    .filter(|(_, w)| **w != 0.0)
+                    .map(|((x, t), w)| w * (x - t).powi(2))
+                    .sum(),
+            ),
+            Terminal::BoundaryLine { target, weight, .. } => Some(weight * (x[0] - target).powi(2)),
+            Terminal::Values(_) => None,
         }
     }
 }
