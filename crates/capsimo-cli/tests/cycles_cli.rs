@@ -124,3 +124,45 @@ fn table_output_is_aligned() {
     let wltc = lines.iter().find(|l| l.starts_with("wltc3b ")).expect("wltc3b row");
     assert!(wltc.contains("1800") && wltc.contains("23.266"), "{wltc}");
 }
+
+#[test]
+fn user_csv_files_are_checked_and_summarised() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = dir.path().join("hill.csv");
+    std::fs::write(
+        &good,
+        "# my cycle\ntime_s,speed,slope_percent\n0,0,0\n10,36,2\n20,0,2\n",
+    )
+    .unwrap();
+    let out = run(&["cycles", "--json", "--units", "kmh", good.to_str().unwrap(), "NEDC"]);
+    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    let v: Vec<Value> = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v.len(), 2);
+    assert_eq!(v[0]["name"], "hill");
+    assert!((num(&v[0], "distance_km") - 0.1).abs() < 1e-12);
+    assert_eq!(v[1]["name"], "nedc");
+
+    // Without the unit, the bare speed column is refused.
+    let out = run(&["cycles", good.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("hill.csv:2:") && err.contains("'speed' has no unit"),
+        "{err}"
+    );
+
+    let bad = dir.path().join("bad.csv");
+    std::fs::write(&bad, "time_s,speed_kmh\n0,0\n1,-3\n").unwrap();
+    let out = run(&["cycles", bad.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("bad.csv:3:") && err.contains("'speed_kmh'") && err.contains("negative"),
+        "{err}"
+    );
+
+    let out = run(&["cycles", "jc08"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("'jc08'") && err.contains("wltc3b"), "{err}");
+}

@@ -1,9 +1,10 @@
-//! `capsimo cycles`: list the built-in drive cycles with their summary figures.
+//! `capsimo cycles`: list the built-in drive cycles, or check and summarise
+//! given cycles (built-in names or CSV files), with their summary figures.
 
 use std::io::Write;
 
 use anyhow::Context;
-use capsimo::cycle::{CycleInfo, DriveCycle};
+use capsimo::cycle::{CycleInfo, DriveCycle, SpeedUnit};
 
 /// Arguments of `capsimo cycles`.
 #[derive(clap::Args)]
@@ -11,15 +12,26 @@ pub struct Args {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Show these instead of all built-in cycles: built-in names or CSV files
+    /// (a CSV file is checked exactly as a study would load it).
+    pub cycles: Vec<String>,
+    /// Unit of a bare `speed` column in the CSV files: mps, kmh or mph.
+    #[arg(long)]
+    pub units: Option<SpeedUnit>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let infos = DriveCycle::builtin_names()
+    let names: Vec<String> = if args.cycles.is_empty() {
+        DriveCycle::builtin_names().iter().map(|n| n.to_string()).collect()
+    } else {
+        args.cycles
+    };
+    let infos = names
         .iter()
         .map(|n| {
-            DriveCycle::builtin(n)
+            DriveCycle::resolve_with_units(n, args.units)
                 .map(|c| c.info())
-                .with_context(|| format!("loading built-in cycle '{n}'"))
+                .with_context(|| format!("loading cycle '{n}'"))
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
     let text = if args.json {
