@@ -17,7 +17,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// List the built-in drive cycles (name, duration, distance, max speed).
+    /// List the built-in drive cycles, or check given cycle CSV files (name, duration, distance, speeds).
     Cycles(cmd::cycles::Args),
 }
 
