@@ -63,11 +63,7 @@ pub fn write(out: &Path, entries: &[Entry]) -> Result<()> {
     for entry in entries {
         let (name, data, opts) = match entry {
             Entry::Bytes { name, data } => (name, data.clone(), text_opts),
-            Entry::File { name, path } => (
-                name,
-                std::fs::read(path).map_err(|e| FmiError::io(path, e))?,
-                file_opts,
-            ),
+            Entry::File { name, path } => (name, std::fs::read(path).map_err(|e| FmiError::io(path, e))?, file_opts),
         };
         zip.start_file(name.as_str(), opts).map_err(zerr)?;
         zip.write_all(&data).map_err(|e| FmiError::io(out, e))?;

@@ -167,9 +167,7 @@ impl ModelDescription {
         }
         let fmi_version = root.attribute("fmiVersion").unwrap_or("").to_string();
         if !fmi_version.starts_with("2.") {
-            return Err(err(format!(
-                "fmiVersion is '{fmi_version}'; only FMI 2.0 is supported"
-            )));
+            return Err(err(format!("fmiVersion is '{fmi_version}'; only FMI 2.0 is supported")));
         }
         let model_name = required(&root, "modelName", &err)?.to_string();
         let guid = required(&root, "guid", &err)?.to_string();
@@ -310,10 +308,11 @@ where
     let vr_text = sv
         .attribute("valueReference")
         .ok_or_else(|| at("no valueReference".into()))?;
-    let value_reference = vr_text
-        .trim()
-        .parse::<u32>()
-        .map_err(|_| at(format!("valueReference \"{vr_text}\" is not an unsigned 32-bit integer")))?;
+    let value_reference = vr_text.trim().parse::<u32>().map_err(|_| {
+        at(format!(
+            "valueReference \"{vr_text}\" is not an unsigned 32-bit integer"
+        ))
+    })?;
     let causality = match sv.attribute("causality") {
         None => FmiCausality::Local,
         Some(s) => FmiCausality::parse(s).ok_or_else(|| at(format!("unknown causality \"{s}\"")))?,
@@ -343,11 +342,11 @@ where
                 .trim()
                 .parse::<f64>()
                 .map_err(|_| at(format!("start \"{s}\" is not a real")))?,
-            VarType::Integer | VarType::Enumeration => s
-                .trim()
-                .parse::<i32>()
-                .map_err(|_| at(format!("start \"{s}\" is not a 32-bit integer")))?
-                as f64,
+            VarType::Integer | VarType::Enumeration => {
+                s.trim()
+                    .parse::<i32>()
+                    .map_err(|_| at(format!("start \"{s}\" is not a 32-bit integer")))? as f64
+            }
             VarType::Boolean => match s.trim() {
                 "true" | "1" => 1.0,
                 "false" | "0" => 0.0,
@@ -413,26 +412,43 @@ mod tests {
         assert_eq!(md.default_experiment.step_size_s, Some(0.1));
         assert_eq!(md.variables.len(), 5);
         let v = md.variable("v").unwrap();
-        assert_eq!((v.var_type, v.causality, v.unit.as_str()), (VarType::Real, FmiCausality::Output, "m/s"));
+        assert_eq!(
+            (v.var_type, v.causality, v.unit.as_str()),
+            (VarType::Real, FmiCausality::Output, "m/s")
+        );
         assert_eq!(md.variable("gear").unwrap().start, Some(3.0));
         assert_eq!(md.variable("on").unwrap().start, Some(1.0));
         let mode = md.variable("mode").unwrap();
-        assert_eq!((mode.var_type, mode.start, mode.variability), (VarType::Enumeration, Some(2.0), Variability::Fixed));
+        assert_eq!(
+            (mode.var_type, mode.start, mode.variability),
+            (VarType::Enumeration, Some(2.0), Variability::Fixed)
+        );
         assert_eq!(md.variable("label").unwrap().start, None);
     }
 
     #[test]
     fn errors_name_the_variable_and_attribute() {
         let bad = XML.replace("valueReference=\"2\"", "valueReference=\"-2\"");
-        let e = ModelDescription::parse(&bad, Path::new("md.xml")).unwrap_err().to_string();
-        assert!(e.contains("md.xml") && e.contains("'gear'") && e.contains("valueReference"), "{e}");
+        let e = ModelDescription::parse(&bad, Path::new("md.xml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("md.xml") && e.contains("'gear'") && e.contains("valueReference"),
+            "{e}"
+        );
         let bad = XML.replace("fmiVersion=\"2.0\"", "fmiVersion=\"3.0\"");
-        let e = ModelDescription::parse(&bad, Path::new("md.xml")).unwrap_err().to_string();
+        let e = ModelDescription::parse(&bad, Path::new("md.xml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("only FMI 2.0"), "{e}");
         let bad = XML.replace("name=\"on\"", "name=\"gear\"");
-        let e = ModelDescription::parse(&bad, Path::new("md.xml")).unwrap_err().to_string();
+        let e = ModelDescription::parse(&bad, Path::new("md.xml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("duplicate name 'gear'"), "{e}");
-        let e = ModelDescription::parse("<a>", Path::new("md.xml")).unwrap_err().to_string();
+        let e = ModelDescription::parse("<a>", Path::new("md.xml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("not well-formed"), "{e}");
     }
 }

@@ -77,7 +77,14 @@ pub fn guid(source: &str, model: &dyn DynamicModel, vehicle_toml: Option<&str>) 
     }
     let d = h.finalize();
     let x = crate::import::hex(&d[..16]);
-    format!("{{{}-{}-{}-{}-{}}}", &x[0..8], &x[8..12], &x[12..16], &x[16..20], &x[20..32])
+    format!(
+        "{{{}-{}-{}-{}-{}}}",
+        &x[0..8],
+        &x[8..12],
+        &x[12..16],
+        &x[16..20],
+        &x[20..32]
+    )
 }
 
 fn xml_escape(s: &str) -> String {

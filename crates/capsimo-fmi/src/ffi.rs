@@ -165,12 +165,7 @@ pub extern "C" fn capsimo_fmi_log_message(
     let (category, message) = (text(category), text(message));
     if env.is_null() {
         // Some FMUs pass NULL instead of the environment we gave them.
-        eprintln!(
-            "FMU instance '{}' {}: {}",
-            text(instance),
-            status_name(status),
-            message
-        );
+        eprintln!("FMU instance '{}' {}: {}", text(instance), status_name(status), message);
         return;
     }
     // SAFETY: the only non-null environment we hand to an FMU is a pointer to
@@ -200,7 +195,8 @@ type FnInstantiate = unsafe extern "C" fn(
     Fmi2Boolean,
 ) -> Fmi2Component;
 type FnFree = unsafe extern "C" fn(Fmi2Component);
-type FnSetup = unsafe extern "C" fn(Fmi2Component, Fmi2Boolean, Fmi2Real, Fmi2Real, Fmi2Boolean, Fmi2Real) -> Fmi2Status;
+type FnSetup =
+    unsafe extern "C" fn(Fmi2Component, Fmi2Boolean, Fmi2Real, Fmi2Real, Fmi2Boolean, Fmi2Real) -> Fmi2Status;
 type FnPlain = unsafe extern "C" fn(Fmi2Component) -> Fmi2Status;
 type FnGetReal = unsafe extern "C" fn(Fmi2Component, *const Fmi2ValueReference, usize, *mut Fmi2Real) -> Fmi2Status;
 type FnSetReal = unsafe extern "C" fn(Fmi2Component, *const Fmi2ValueReference, usize, *const Fmi2Real) -> Fmi2Status;

@@ -128,7 +128,11 @@ impl Fmu {
                 message: format!(
                     "no binary for this platform: binaries/{PLATFORM}/{}.so is missing (the FMU has binaries for: {})",
                     cs.model_identifier,
-                    if have.is_empty() { "none".to_string() } else { have.join(", ") }
+                    if have.is_empty() {
+                        "none".to_string()
+                    } else {
+                        have.join(", ")
+                    }
                 ),
             });
         }
@@ -146,20 +150,8 @@ impl Fmu {
             path: path.clone(),
             message: "guid contains a NUL byte".into(),
         })?;
-        let fingerprint = {
-            let mut h = Sha256::new();
-            h.update(&bytes);
-            hex(&h.finalize())
-        };
-        let mut signal_vars = Vec::new();
-        let mut signals = Vec::new();
-        for (i, v) in md.variables.iter().enumerate() {
-            if v.var_type == VarType::String || v.causality == FmiCausality::Independent {
-                continue;
-            }
-            signal_vars.push(i);
-            signals.push(signal_of(v));
-        }
+        let fingerprint = fingerprint_of(&bytes);
+        let (signals, signal_vars) = signals_of(&md);
         Ok(Fmu {
             shared: Arc::new(Shared {
                 path,
@@ -283,7 +275,11 @@ impl Fmu {
                 sh.resource_uri.as_ptr(),
                 &*callbacks,
                 ffi::FMI2_FALSE,
-                if opts.logging_on { ffi::FMI2_TRUE } else { ffi::FMI2_FALSE },
+                if opts.logging_on {
+                    ffi::FMI2_TRUE
+                } else {
+                    ffi::FMI2_FALSE
+                },
             )
         };
         if comp.is_null() {
@@ -317,6 +313,47 @@ impl Fmu {
         inst.initialize()?;
         Ok(inst)
     }
+}
+
+/// SHA-256 (hex) of an FMU file's bytes: the fingerprint of its identity.
+pub fn fingerprint_of(fmu_bytes: &[u8]) -> String {
+    let mut h = Sha256::new();
+    h.update(fmu_bytes);
+    hex(&h.finalize())
+}
+
+/// The signals of a model description (every variable except strings and the
+/// independent variable) and, for each, the index of its variable.
+pub fn signals_of(md: &ModelDescription) -> (Vec<SignalInfo>, Vec<usize>) {
+    let mut signal_vars = Vec::new();
+    let mut signals = Vec::new();
+    for (i, v) in md.variables.iter().enumerate() {
+        if v.var_type == VarType::String || v.causality == FmiCausality::Independent {
+            continue;
+        }
+        signal_vars.push(i);
+        signals.push(signal_of(v));
+    }
+    (signals, signal_vars)
+}
+
+/// Read only modelDescription.xml of an FMU, without extracting or loading its binary.
+pub fn read_description(path: &Path) -> Result<ModelDescription> {
+    use std::io::Read;
+    let file = std::fs::File::open(path).map_err(|e| FmiError::io(path, e))?;
+    let not_fmu = |message: String| FmiError::NotAnFmu {
+        path: path.to_path_buf(),
+        message,
+    };
+    let mut zip = zip::ZipArchive::new(file).map_err(|e| not_fmu(format!("not a zip archive ({e})")))?;
+    let mut entry = zip
+        .by_name("modelDescription.xml")
+        .map_err(|_| not_fmu("the archive has no modelDescription.xml at its root".into()))?;
+    let mut text = String::new();
+    entry
+        .read_to_string(&mut text)
+        .map_err(|e| not_fmu(format!("modelDescription.xml unreadable ({e})")))?;
+    ModelDescription::parse(&text, &path.join("modelDescription.xml"))
 }
 
 fn signal_of(v: &Variable) -> SignalInfo {
@@ -636,7 +673,9 @@ impl FmuInstance {
             message: what.to_string(),
         };
         if !sh.cs.can_get_and_set_fmu_state {
-            return Err(unsupported("canGetAndSetFMUstate is false: the FMU cannot save its state"));
+            return Err(unsupported(
+                "canGetAndSetFMUstate is false: the FMU cannot save its state",
+            ));
         }
         let get = sh
             .api
@@ -698,7 +737,10 @@ impl FmuInstance {
         if snap.guid != sh.md.guid {
             return Err(other("the saved state was made by a different FMU"));
         }
-        let set = sh.api.set_fmu_state.ok_or_else(|| other("the library lacks fmi2SetFMUstate"))?;
+        let set = sh
+            .api
+            .set_fmu_state
+            .ok_or_else(|| other("the library lacks fmi2SetFMUstate"))?;
         match &snap.data {
             SnapshotData::Bytes(bytes) => {
                 let de = sh
@@ -711,7 +753,14 @@ impl FmuInstance {
                     .ok_or_else(|| other("the library lacks fmi2FreeFMUstate"))?;
                 let mut state: Fmi2FmuState = std::ptr::null_mut();
                 // SAFETY: `bytes` came from fmi2SerializeFMUstate of the same FMU (GUID checked).
-                let st = unsafe { de(self.comp, bytes.as_ptr() as *const ffi::Fmi2Byte, bytes.len(), &mut state) };
+                let st = unsafe {
+                    de(
+                        self.comp,
+                        bytes.as_ptr() as *const ffi::Fmi2Byte,
+                        bytes.len(),
+                        &mut state,
+                    )
+                };
                 self.check("fmi2DeSerializeFMUstate", st)?;
                 // SAFETY: `state` was just made by this component.
                 let st = unsafe { set(self.comp, state) };
@@ -725,7 +774,10 @@ impl FmuInstance {
                         "the FMU cannot serialize its state, so a saved state can only be restored by the instance that saved it",
                     ));
                 }
-                let state = *self.slots.get(*i).ok_or_else(|| other("saved-state slot out of range"))?;
+                let state = *self
+                    .slots
+                    .get(*i)
+                    .ok_or_else(|| other("saved-state slot out of range"))?;
                 // SAFETY: `state` was made by this very component and is still owned by it.
                 let st = unsafe { set(self.comp, state) };
                 self.check("fmi2SetFMUstate", st)?;
@@ -854,7 +906,11 @@ impl FmuFactory {
     /// A factory of instances made with `opts`, used with `spec` (the signal map).
     /// Every binding of `spec` is checked against the FMU's variables here.
     pub fn new(fmu: Fmu, opts: InstanceOptions, spec: InterfaceSpec) -> Result<Self> {
-        if let Some(e) = spec.validate(&fmu.description().model_name, fmu.signals()).into_iter().next() {
+        if let Some(e) = spec
+            .validate(&fmu.description().model_name, fmu.signals())
+            .into_iter()
+            .next()
+        {
             return Err(e.into());
         }
         Ok(FmuFactory {
@@ -874,7 +930,10 @@ impl ModelFactory for FmuFactory {
     fn create(&self) -> ModelResult<Box<dyn DynamicModel>> {
         let mut opts = self.opts.clone();
         let n = self.counter.fetch_add(1, Ordering::Relaxed);
-        let base = opts.name.clone().unwrap_or_else(|| self.fmu.description().model_name.clone());
+        let base = opts
+            .name
+            .clone()
+            .unwrap_or_else(|| self.fmu.description().model_name.clone());
         opts.name = Some(format!("{base}#{n}"));
         let inst = self.fmu.instantiate(&opts).map_err(model_err)?;
         Ok(Box::new(inst))

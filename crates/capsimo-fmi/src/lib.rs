@@ -13,10 +13,11 @@ pub mod import;
 pub use description::{CoSimulation, FmiCausality, ModelDescription, VarType, Variability, Variable};
 pub use error::{FmiError, Result};
 pub use ffi::{LogCallback, LogRecord};
-pub use import::{Fmu, FmuFactory, FmuInstance, InstanceOptions};
+pub use import::{read_description, Fmu, FmuFactory, FmuInstance, InstanceOptions};
 pub mod export;
 pub mod models;
+pub mod simulate;
 #[cfg(feature = "slave")]
 pub mod slave;
 pub mod testmodel;
-pub mod simulate;
+pub mod worker;

@@ -36,6 +36,8 @@ pub fn resolve(source: &str, vehicle_toml: Option<&str>, origin: &str) -> Result
 fn builtin(name: &str, _vehicle_toml: Option<&str>, origin: &str) -> Result<Box<dyn DynamicModel>> {
     Err(FmiError::Input {
         origin: origin.to_string(),
-        message: format!("built-in vehicle '{name}' is not available in this build (capsimo-vehicles has no models yet)"),
+        message: format!(
+            "built-in vehicle '{name}' is not available in this build (capsimo-vehicles has no models yet)"
+        ),
     })
 }

@@ -44,8 +44,13 @@ impl InputTable {
             origin: format!("{origin}:{line}"),
             message,
         };
-        let mut rdr = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(text.as_bytes());
-        let header = rdr.headers().map_err(|e| err(1, format!("unreadable header: {e}")))?.clone();
+        let mut rdr = csv::ReaderBuilder::new()
+            .trim(csv::Trim::All)
+            .from_reader(text.as_bytes());
+        let header = rdr
+            .headers()
+            .map_err(|e| err(1, format!("unreadable header: {e}")))?
+            .clone();
         if header.get(0) != Some("time") {
             return Err(err(1, "the first column must be named 'time'".into()));
         }
@@ -241,9 +246,13 @@ mod tests {
     fn csv_errors_name_line_and_column() {
         let e = InputTable::parse_csv("t,a\n0,1\n", "in.csv").unwrap_err().to_string();
         assert!(e.contains("in.csv:1") && e.contains("'time'"), "{e}");
-        let e = InputTable::parse_csv("time,a\n0,1\n0,2\n", "in.csv").unwrap_err().to_string();
+        let e = InputTable::parse_csv("time,a\n0,1\n0,2\n", "in.csv")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("in.csv:3") && e.contains("not after"), "{e}");
-        let e = InputTable::parse_csv("time,a\n0,x\n", "in.csv").unwrap_err().to_string();
+        let e = InputTable::parse_csv("time,a\n0,x\n", "in.csv")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("in.csv:2") && e.contains("column 'a'"), "{e}");
     }
 

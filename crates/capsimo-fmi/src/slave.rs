@@ -67,7 +67,10 @@ impl Slave {
         let i = self.signal(vr)?;
         let info = &self.model.signals()[i];
         if !info.causality.settable() {
-            return Err((FMI2_ERROR, format!("variable '{}' is {} and cannot be set", info.name, info.causality)));
+            return Err((
+                FMI2_ERROR,
+                format!("variable '{}' is {} and cannot be set", info.name, info.causality),
+            ));
         }
         match self.mode {
             Mode::Instantiated | Mode::Initialization => {
@@ -105,7 +108,16 @@ fn log_to(
     let msg = CString::new(message.replace('\0', " ")).unwrap_or_default();
     // SAFETY: the importer's logger is printf-like; we pass the format "%s"
     // with one NUL-terminated string, and the environment it gave us.
-    unsafe { logger(env, instance.as_ptr(), status, cat.as_ptr(), c"%s".as_ptr(), msg.as_ptr()) };
+    unsafe {
+        logger(
+            env,
+            instance.as_ptr(),
+            status,
+            cat.as_ptr(),
+            c"%s".as_ptr(),
+            msg.as_ptr(),
+        )
+    };
 }
 
 /// Run `f` on the slave behind `c`, catching panics; errors are logged and returned as their status.
@@ -166,7 +178,9 @@ unsafe fn slice_mut<'a, T>(p: *mut T, n: usize) -> Result<&'a mut [T], (Fmi2Stat
 
 /// Directory of a `file:` resource URI (percent-decoded).
 fn resource_dir(uri: &str) -> Option<PathBuf> {
-    let rest = uri.strip_prefix("file://localhost").or_else(|| uri.strip_prefix("file://"));
+    let rest = uri
+        .strip_prefix("file://localhost")
+        .or_else(|| uri.strip_prefix("file://"));
     let rest = rest.or_else(|| uri.strip_prefix("file:"))?;
     let bytes = rest.as_bytes();
     let mut out = Vec::with_capacity(bytes.len());
@@ -186,7 +200,8 @@ fn resource_dir(uri: &str) -> Option<PathBuf> {
 
 /// Read the resources and make the model; errors are messages for the logger.
 fn build_model(resource_uri: &str, guid: &str) -> Result<Box<dyn DynamicModel>, String> {
-    let dir = resource_dir(resource_uri).ok_or_else(|| format!("fmuResourceLocation '{resource_uri}' is not a file: URI"))?;
+    let dir =
+        resource_dir(resource_uri).ok_or_else(|| format!("fmuResourceLocation '{resource_uri}' is not a file: URI"))?;
     let path = dir.join(MODEL_FILE);
     let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     let res: ModelResource = toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -258,7 +273,14 @@ pub unsafe extern "C" fn fmi2Instantiate(
     });
     let instance = CString::new(name.replace('\0', " ")).unwrap_or_default();
     let fail = |msg: &str| {
-        log_to(logger, env, &instance, FMI2_ERROR, "logStatusError", &format!("fmi2Instantiate: {msg}"));
+        log_to(
+            logger,
+            env,
+            &instance,
+            FMI2_ERROR,
+            "logStatusError",
+            &format!("fmi2Instantiate: {msg}"),
+        );
         std::ptr::null_mut()
     };
     match result {
@@ -597,7 +619,11 @@ pub extern "C" fn fmi2GetDirectionalDerivative(
     _dv: *const Fmi2Real,
     _out: *mut Fmi2Real,
 ) -> Fmi2Status {
-    unsupported(c, "fmi2GetDirectionalDerivative", "providesDirectionalDerivative is false")
+    unsupported(
+        c,
+        "fmi2GetDirectionalDerivative",
+        "providesDirectionalDerivative is false",
+    )
 }
 
 #[no_mangle]
@@ -658,7 +684,9 @@ pub extern "C" fn fmi2CancelStep(c: Fmi2Component) -> Fmi2Status {
 }
 
 fn status_query(c: Fmi2Component, function: &str) -> Fmi2Status {
-    with_slave(c, function, |_| Err((FMI2_DISCARD, "no asynchronous step is pending".into())))
+    with_slave(c, function, |_| {
+        Err((FMI2_DISCARD, "no asynchronous step is pending".into()))
+    })
 }
 
 #[no_mangle]
@@ -685,4 +713,3 @@ pub extern "C" fn fmi2GetBooleanStatus(c: Fmi2Component, _k: i32, _v: *mut Fmi2B
 pub extern "C" fn fmi2GetStringStatus(c: Fmi2Component, _k: i32, _v: *mut Fmi2String) -> Fmi2Status {
     status_query(c, "fmi2GetStringStatus")
 }
-

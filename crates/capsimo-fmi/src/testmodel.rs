@@ -62,8 +62,13 @@ impl FirstOrderVehicle {
             SignalInfo::new("ice_enable", Input, "1", "1 = engine supplies the force, 0 = battery").with_start(1.0),
             SignalInfo::new("mass_kg", Parameter, "kg", "vehicle mass").with_start(1500.0),
             SignalInfo::new("soc_initial", Parameter, "1", "state of charge at reset").with_start(0.6),
-            SignalInfo::new("fault_time_s", Parameter, "s", "fail the step reaching this time (<0: never)")
-                .with_start(-1.0),
+            SignalInfo::new(
+                "fault_time_s",
+                Parameter,
+                "s",
+                "fail the step reaching this time (<0: never)",
+            )
+            .with_start(-1.0),
             SignalInfo::new("wheel_speed", Output, "m/s", "vehicle speed"),
             SignalInfo::new("wheel_force", Output, "N", "traction force at the wheels"),
             SignalInfo::new("fuel_flow", Output, "kg/s", "fuel mass flow"),

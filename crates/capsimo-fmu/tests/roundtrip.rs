@@ -57,7 +57,14 @@ fn exported_fmu_matches_the_model_bit_for_bit() {
 
     // reset returns to t = 0 and the start values.
     a.reset().unwrap();
-    assert_eq!((a.time(), a.get(sig::WHEEL_SPEED).unwrap(), a.get(sig::SPEED_REF).unwrap()), (0.0, 0.0, 0.0));
+    assert_eq!(
+        (
+            a.time(),
+            a.get(sig::WHEEL_SPEED).unwrap(),
+            a.get(sig::SPEED_REF).unwrap()
+        ),
+        (0.0, 0.0, 0.0)
+    );
 }
 
 #[test]
@@ -104,7 +111,10 @@ fn injected_step_error_names_fmu_function_time_and_message() {
     a.step(0.1).unwrap();
     a.step(0.1).unwrap();
     let e = a.step(0.1).unwrap_err().0;
-    assert!(e.contains("test:first-order") && e.contains("fmi2DoStep") && e.contains("fmi2Error"), "{e}");
+    assert!(
+        e.contains("test:first-order") && e.contains("fmi2DoStep") && e.contains("fmi2Error"),
+        "{e}"
+    );
     assert!(e.contains("t = 0.2") && e.contains("injected fault"), "{e}");
     assert!(logs.lock().unwrap().iter().any(|m| m.contains("injected fault")));
     // After fmi2Error only reset is allowed ...
@@ -119,7 +129,10 @@ fn wrong_guid_is_refused_by_the_fmu() {
     let dir = tempfile::tempdir().unwrap();
     let fmu = Fmu::open(export(dir.path(), "test:first-order")).unwrap();
     let e = fmu
-        .instantiate_with_guid(&InstanceOptions::default(), Some("{00000000-0000-0000-0000-000000000000}"))
+        .instantiate_with_guid(
+            &InstanceOptions::default(),
+            Some("{00000000-0000-0000-0000-000000000000}"),
+        )
         .err()
         .unwrap()
         .to_string();
@@ -164,6 +177,9 @@ fn factory_instances_run_in_parallel_and_agree() {
     }
     // A signal map naming a variable the FMU lacks is refused up front.
     let bad = capsimo::model::InterfaceSpec::from_toml("[roles]\nwheel_force = \"Fw\"\n", "map.toml").unwrap();
-    let e = FmuFactory::new(fmu, InstanceOptions::default(), bad).err().unwrap().to_string();
+    let e = FmuFactory::new(fmu, InstanceOptions::default(), bad)
+        .err()
+        .unwrap()
+        .to_string();
     assert!(e.contains("no signal named 'Fw'"), "{e}");
 }
