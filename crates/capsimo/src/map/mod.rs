@@ -42,13 +42,22 @@
 //! [`MapCache`] lays out `<cache_dir>/<key>/<kind>.json`.
 
 mod axis;
+mod cache;
+mod csv_long;
 mod grid;
 mod limits;
+mod mat;
 mod native;
+mod npz;
 mod set;
+mod vars;
 
 pub use axis::{Axis, DISCRETE_MATCH_RTOL};
+pub use cache::{cache_key, canonical_json, MapCache};
+pub use csv_long::{read_csv, read_csv_str, write_csv, write_csv_string, CsvLayout};
 pub use grid::{Grid, GridMap, GridPoint, GridPoints, OutputInfo, MAX_DIMS, MAX_POINTS};
 pub use limits::ForceLimits;
+pub use mat::{read_mat, read_mat_bytes, write_mat, write_mat_bytes};
 pub use native::{from_json_str, read_json, to_json_string, write_json, NATIVE_FORMAT, NATIVE_VERSION};
+pub use npz::{read_npz, read_npz_bytes, write_npz, write_npz_bytes};
 pub use set::{names, MapMeta, MapSet, Provenance, QuasiStaticMap};
