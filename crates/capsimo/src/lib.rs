@@ -10,5 +10,6 @@ pub mod study;
 
 pub use error::{Error, Result};
 pub mod cycle;
+pub mod sim;
 pub mod map;
 pub mod simplify;
