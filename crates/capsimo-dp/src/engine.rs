@@ -246,7 +246,7 @@ fn minimise<P: Problem>(
     let m = p.control_dim();
     ubuf.clear();
     p.controls(k, x, ubuf);
-    if ubuf.len() % m != 0 {
+    if !ubuf.len().is_multiple_of(m) {
         return Err(DpError::Dimension {
             what: format!("controls at stage {k}, state {s}"),
             expected: m,

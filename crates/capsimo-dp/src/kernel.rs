@@ -6,7 +6,7 @@ use rayon::prelude::*;
 
 use crate::boundary::propagate;
 use crate::grid::{RegularGrid, SNAP};
-use crate::line::{Boundary, CostToGo1d, BIG, INF_THRESHOLD};
+use crate::line::{Boundary, CostToGo1d, LineView, BIG, INF_THRESHOLD};
 use crate::{DpError, Terminal};
 
 /// How a stage's cost table is laid out.
@@ -113,31 +113,26 @@ pub trait Problem1d: Sync {
 }
 
 /// Minimum over controls of one state row; ties go to the lowest control index.
-/// Returns `(value, control or u32::MAX, saw NaN)`.
+/// Returns `(value or +inf, control or u32::MAX)`. Costs are NaN-free here (checked beforehand).
 #[inline(always)]
-fn row_min(ti: f64, dx: &[f64], cost: &[f64], inv_h: f64, next: &CostToGo1d) -> (f64, u32, bool) {
+fn row_min(ti: f64, dx: &[f64], cost: &[f64], inv_h: f64, next: LineView<'_>) -> (f64, u32) {
     const L: usize = 4;
     let mut best = [BIG; L];
     let mut arg = [u32::MAX; L];
-    let mut nan = false;
-    let nu = dx.len();
+    let nu = dx.len().min(cost.len());
+    let (dx, cost) = (&dx[..nu], &cost[..nu]);
     let chunks = nu / L;
-    for c in 0..chunks {
+    for (c, (dq, cq)) in dx.chunks_exact(L).zip(cost.chunks_exact(L)).enumerate() {
         for l in 0..L {
-            let u = c * L + l;
-            let t = dx[u].mul_add(inv_h, ti);
-            let v = cost[u] + next.eval_t(t);
-            nan |= v.is_nan();
+            let v = cq[l] + next.eval(dq[l] * inv_h + ti);
             if v < best[l] {
                 best[l] = v;
-                arg[l] = u as u32;
+                arg[l] = (c * L + l) as u32;
             }
         }
     }
     for u in chunks * L..nu {
-        let t = dx[u].mul_add(inv_h, ti);
-        let v = cost[u] + next.eval_t(t);
-        nan |= v.is_nan();
+        let v = cost[u] + next.eval(dx[u] * inv_h + ti);
         if v < best[0] {
             best[0] = v;
             arg[0] = u as u32;
@@ -152,17 +147,23 @@ fn row_min(ti: f64, dx: &[f64], cost: &[f64], inv_h: f64, next: &CostToGo1d) -> 
         }
     }
     if b >= INF_THRESHOLD {
-        (f64::INFINITY, u32::MAX, nan)
+        (f64::INFINITY, u32::MAX)
     } else {
-        (b, a, nan)
+        (b, a)
     }
 }
 
-/// Finds the first NaN (control index) of a row, for the error message.
-fn first_nan(ti: f64, dx: &[f64], cost: &[f64], inv_h: f64, next: &CostToGo1d) -> usize {
-    (0..dx.len())
-        .find(|&u| (cost[u] + next.eval_t(dx[u].mul_add(inv_h, ti))).is_nan())
-        .unwrap_or(0)
+/// The first (state, control) whose cost is NaN while its increment is finite.
+fn first_nan_cost(tables: &StageTables) -> Option<(usize, usize)> {
+    if !tables.cost.iter().any(|c| c.is_nan()) {
+        return None;
+    }
+    (0..tables.nx).find_map(|i| {
+        let (c, d) = (tables.cost_row(i), tables.dx_row(i));
+        (0..tables.nu)
+            .find(|&u| c[u].is_nan() && d[u].is_finite())
+            .map(|u| (i, u))
+    })
 }
 
 /// States per parallel work item of the kernel; fixed so results never depend on the thread count.
@@ -186,27 +187,7 @@ pub fn kernel_stage(
             got: j_out.len(),
         });
     }
-    let inv_h = next.grid().inv_step();
-    let nan_at = j_out
-        .par_chunks_mut(CHUNK)
-        .zip(arg_out.par_chunks_mut(CHUNK))
-        .enumerate()
-        .map(|(c, (jc, ac))| {
-            let mut nan_at = None;
-            for (o, (jo, ao)) in jc.iter_mut().zip(ac.iter_mut()).enumerate() {
-                let i = c * CHUNK + o;
-                let (v, a, nan) = row_min(i as f64, tables.dx_row(i), tables.cost_row(i), inv_h, next);
-                *jo = v;
-                *ao = a;
-                if nan && nan_at.is_none() {
-                    nan_at = Some(i);
-                }
-            }
-            nan_at
-        })
-        .reduce(|| None, |a, b| a.or(b));
-    if let Some(i) = nan_at {
-        let u = first_nan(i as f64, tables.dx_row(i), tables.cost_row(i), inv_h, next);
+    if let Some((i, u)) = first_nan_cost(tables) {
         return Err(DpError::NaN {
             what: "stage cost".into(),
             stage,
@@ -214,6 +195,18 @@ pub fn kernel_stage(
             control: u,
         });
     }
+    let inv_h = next.grid().inv_step();
+    let view = next.view();
+    j_out
+        .par_chunks_mut(CHUNK)
+        .zip(arg_out.par_chunks_mut(CHUNK))
+        .enumerate()
+        .for_each(|(c, (jc, ac))| {
+            for (o, (jo, ao)) in jc.iter_mut().zip(ac.iter_mut()).enumerate() {
+                let i = c * CHUNK + o;
+                (*jo, *ao) = row_min(i as f64, tables.dx_row(i), tables.cost_row(i), inv_h, view);
+            }
+        });
     Ok(())
 }
 

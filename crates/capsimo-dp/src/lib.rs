@@ -56,6 +56,10 @@
 //! # Ok::<(), DpError>(())
 //! ```
 #![forbid(unsafe_code)]
+// `!(a <= b)` is deliberate throughout: it is true for NaN, which must count as infeasible.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+// Index loops over several parallel arrays (state dims, grid nodes) read clearer than zips.
+#![allow(clippy::needless_range_loop)]
 
 mod boundary;
 mod engine;

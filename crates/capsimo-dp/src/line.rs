@@ -154,16 +154,17 @@ impl CostToGo1d {
 
     #[inline(always)]
     pub(crate) fn eval_t(&self, t: f64) -> f64 {
-        let ok = t >= self.t_lo && t <= self.t_hi;
-        let nm1 = (self.cells.len() - 1) as f64;
-        let j = (t + SNAP).max(0.0).min(nm1) as usize;
-        let f0 = t - j as f64;
-        let f = if f0 < SNAP { 0.0 } else { f0 };
-        let c = self.cells[j];
-        if ok {
-            c[1].mul_add(f, c[0])
-        } else {
-            BIG
+        self.view().eval(t)
+    }
+
+    /// The cell table with its bounds hoisted into locals, for the kernel's inner loop.
+    #[inline(always)]
+    pub(crate) fn view(&self) -> LineView<'_> {
+        LineView {
+            cells: &self.cells,
+            t_lo: self.t_lo,
+            t_hi: self.t_hi,
+            last: self.cells.len() - 1,
         }
     }
 
@@ -180,5 +181,39 @@ impl CostToGo1d {
     /// `y` moved onto the feasible interval when it lies within the snapping tolerance outside it.
     pub fn snap(&self, y: f64) -> f64 {
         y.max(self.boundary.lo).min(self.boundary.hi)
+    }
+}
+
+/// `1.5 * 2^52`: adding it to a float of magnitude below `2^51` rounds to an integer held in the
+/// low mantissa bits, which gives the cell index without a (saturating, NaN-checked) float cast.
+const MAGIC: f64 = 6_755_399_441_055_744.0;
+
+/// Borrowed cell table of a [`CostToGo1d`].
+#[derive(Clone, Copy)]
+pub(crate) struct LineView<'a> {
+    cells: &'a [[f64; 2]],
+    t_lo: f64,
+    t_hi: f64,
+    last: usize,
+}
+
+impl LineView<'_> {
+    /// Value at position `t` (cell units) in sentinel form; `>= INF_THRESHOLD` = infeasible.
+    /// Positions within `SNAP` of a node are evaluated at the node.
+    #[inline(always)]
+    pub(crate) fn eval(&self, t: f64) -> f64 {
+        let ok = t >= self.t_lo && t <= self.t_hi;
+        // round(t + SNAP - 1/2) = floor(t + SNAP); garbage (but in range) when !ok.
+        let s = (t + (SNAP - 0.5)) + MAGIC;
+        let j = (s.to_bits().wrapping_sub(MAGIC.to_bits()) as usize).min(self.last);
+        let f0 = t - (s - MAGIC);
+        let f = if f0 < SNAP { 0.0 } else { f0 };
+        let c = self.cells[j];
+        let v = c[1] * f + c[0];
+        if ok {
+            v
+        } else {
+            BIG
+        }
     }
 }

@@ -105,10 +105,8 @@ impl Problem1d for Lattice {
             dx.fill(f64::NAN);
             return Ok(());
         }
-        for u in 0..self.steps.len() {
-            cost[u] = self.cost[k][i][u];
-            dx[u] = self.steps[u];
-        }
+        cost.copy_from_slice(&self.cost[k][i]);
+        dx.copy_from_slice(&self.steps);
         Ok(())
     }
 }
