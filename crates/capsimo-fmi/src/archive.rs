@@ -39,6 +39,16 @@ pub fn extract(fmu: &Path, into: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Names of the entries of a zip archive, in archive order.
+pub fn list(path: &Path) -> Result<Vec<String>> {
+    let file = std::fs::File::open(path).map_err(|e| FmiError::io(path, e))?;
+    let zip = zip::ZipArchive::new(file).map_err(|e| FmiError::NotAnFmu {
+        path: path.to_path_buf(),
+        message: format!("not a zip archive ({e})"),
+    })?;
+    Ok(zip.file_names().map(str::to_string).collect())
+}
+
 /// One file to put in an archive.
 pub enum Entry {
     /// Bytes held in memory.

@@ -1,0 +1,127 @@
+//! Third-party check: FMUs exported by capsimo, simulated by FMPy and by our
+//! importer with the same step and inputs, agree to 1e-9 relative on every
+//! output. Needs `.venv/bin/python` with FMPy (`bash tests/fmpy/setup.sh`);
+//! without it the test prints a notice and passes.
+
+use capsimo::model::DynamicModel;
+use capsimo_fmi::export::{export_fmu, locate_library, ExportOptions};
+use capsimo_fmi::simulate::{simulate, InputTable, Interpolation, Trajectory};
+use capsimo_fmi::{Fmu, InstanceOptions};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn fmpy_python() -> Option<PathBuf> {
+    let py = repo_root().join(".venv/bin/python");
+    let ok = Command::new(&py)
+        .args(["-c", "import fmpy"])
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    ok.then_some(py)
+}
+
+/// Worst relative difference over every output and row; also checks shapes.
+fn compare(ours: &Trajectory, theirs: &InputTable) -> f64 {
+    assert_eq!(ours.names, theirs.names, "same output columns");
+    assert_eq!(ours.rows.len(), theirs.times_s.len(), "same number of rows");
+    let mut worst = 0.0f64;
+    for (k, row) in ours.rows.iter().enumerate() {
+        assert!(
+            (row[0] - theirs.times_s[k]).abs() <= 1e-12 * row[0].abs().max(1.0),
+            "time at row {k}"
+        );
+        for (j, name) in ours.names.iter().enumerate() {
+            let (a, b) = (row[j + 1], theirs.columns[j][k]);
+            let rel = (a - b).abs() / a.abs().max(b.abs()).max(1e-300);
+            let rel = if (a - b).abs() < 1e-15 { 0.0 } else { rel };
+            assert!(
+                rel <= 1e-9,
+                "{name} at t = {} s: capsimo {a}, FMPy {b} (rel {rel:e})",
+                row[0]
+            );
+            worst = worst.max(rel);
+        }
+    }
+    worst
+}
+
+fn check_source(py: &Path, source: &str, input_csv: &str, stop: f64, step: f64, starts: &[(&str, f64)]) {
+    let dir = tempfile::tempdir().unwrap();
+    let fmu_path = dir.path().join("m.fmu");
+    export_fmu(&ExportOptions {
+        source: source.into(),
+        vehicle: None,
+        library: locate_library().expect("libcapsimo_fmu.so next to the test binary"),
+        out: fmu_path.clone(),
+    })
+    .unwrap();
+    let input_path = dir.path().join("in.csv");
+    std::fs::write(&input_path, input_csv).unwrap();
+    let fmpy_out = dir.path().join("fmpy.csv");
+    let mut cmd = Command::new(py);
+    cmd.arg(repo_root().join("tests/fmpy/simulate.py"))
+        .arg(&fmu_path)
+        .args(["--stop-time", &stop.to_string(), "--step", &step.to_string()])
+        .arg("--input")
+        .arg(&input_path)
+        .arg("--output")
+        .arg(&fmpy_out);
+    for (n, v) in starts {
+        cmd.arg("--start").arg(format!("{n}={v:?}"));
+    }
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "FMPy failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let theirs = InputTable::from_csv(&fmpy_out).unwrap();
+
+    let fmu = Fmu::open(&fmu_path).unwrap();
+    let mut m = fmu
+        .instantiate(&InstanceOptions {
+            starts: starts.iter().map(|(n, v)| (n.to_string(), *v)).collect(),
+            ..Default::default()
+        })
+        .unwrap();
+    let table = InputTable::from_csv(&input_path).unwrap();
+    let sigs: Vec<usize> = table.names.iter().map(|n| m.signal_index(n).unwrap()).collect();
+    let modes = vec![Interpolation::Linear; sigs.len()];
+    let record: Vec<usize> = m
+        .signals()
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.causality == capsimo::model::Causality::Output)
+        .map(|(i, _)| i)
+        .collect();
+    let ours = simulate(&mut m, Some((&table, &sigs, &modes)), &record, stop, step).unwrap();
+    let worst = compare(&ours, &theirs);
+    println!(
+        "{source}: capsimo importer vs FMPy {}: {} rows x {} outputs, worst relative difference {worst:e}",
+        "0.3.32",
+        ours.rows.len(),
+        ours.names.len()
+    );
+}
+
+#[test]
+fn fmpy_agrees_with_our_importer() {
+    let Some(py) = fmpy_python() else {
+        println!("NOTICE: skipped the FMPy comparison: no .venv/bin/python with fmpy (run `bash tests/fmpy/setup.sh`)");
+        return;
+    };
+    let input = "time,speed_ref,wheel_load_force,slope_ref,ice_enable\n\
+                 0,0,0,0,1\n5,12,100,0,1\n12,12,-300,0.02,1\n15,20,0,0.03,0\n22,5,50,-0.01,0\n30,0,0,0,1\n";
+    check_source(
+        &py,
+        "test:first-order",
+        input,
+        30.0,
+        0.1,
+        &[("soc_initial", 0.55), ("mass_kg", 1320.0)],
+    );
+}
