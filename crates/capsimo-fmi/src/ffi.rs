@@ -127,7 +127,8 @@ impl LogSink {
         }
         match &self.callback {
             Some(cb) => cb(&rec),
-            None if status >= FMI2_WARNING => {
+            // Discard, Error and Fatal reach the caller inside the error they cause.
+            None if status == FMI2_WARNING => {
                 eprintln!(
                     "FMU '{}' instance '{}' {} [{}]: {}",
                     rec.fmu, rec.instance, rec.status, rec.category, rec.message
