@@ -19,12 +19,15 @@ struct Cli {
 enum Command {
     /// List the built-in drive cycles, or check given cycle CSV files (name, duration, distance, speeds).
     Cycles(cmd::cycles::Args),
+    /// Inspect, simulate and export FMI 2.0 co-simulation FMUs.
+    Fmu(cmd::fmu::Args),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Cycles(a) => cmd::cycles::run(a),
+        Command::Fmu(a) => cmd::fmu::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
