@@ -105,6 +105,7 @@ pub struct Solution {
     j: Vec<f64>,
     policy: Vec<u32>,
     lines: Option<Lines>,
+    level: Option<Vec<f64>>,
     terminal: Terminal,
 }
 
@@ -185,6 +186,36 @@ fn terminal_values(grid: &StateGrid, terminal: &Terminal) -> Result<Vec<f64>, Dp
                 })
                 .collect())
         }
+        Terminal::LevelSet {
+            lower,
+            upper,
+            target,
+            weight,
+        } => {
+            for (what, v) in [
+                ("lower", lower),
+                ("upper", upper),
+                ("target", target),
+                ("weight", weight),
+            ] {
+                if v.len() != nd {
+                    return Err(DpError::Dimension {
+                        what: format!("level-set terminal {what}"),
+                        expected: nd,
+                        got: v.len(),
+                    });
+                }
+            }
+            Ok((0..grid.len())
+                .map(|s| {
+                    grid.state(s, &mut x);
+                    (0..nd)
+                        .filter(|&d| weight[d] != 0.0)
+                        .map(|d| weight[d] * (x[d] - target[d]).powi(2))
+                        .sum()
+                })
+                .collect())
+        }
         Terminal::Values(v) => {
             if v.len() != grid.len() {
                 return Err(DpError::Dimension {
@@ -216,48 +247,114 @@ fn line_grid(grid: &StateGrid) -> Option<RegularGrid> {
     }
 }
 
-/// Cost-to-go of stage `k + 1` as seen from stage `k`.
+/// Level-set function of the final window at the grid states: the largest violation of a bound,
+/// in cells of each dimension (`<= 0` inside the window).
+fn level_set_terminal(grid: &StateGrid, lower: &[f64], upper: &[f64]) -> Vec<f64> {
+    let nd = grid.ndim();
+    let scale: Vec<f64> = grid
+        .dims()
+        .iter()
+        .map(|d| match d {
+            Dim::Continuous(v) if v.len() >= 2 => (v.len() - 1) as f64 / (v[v.len() - 1] - v[0]),
+            _ => 1.0,
+        })
+        .collect();
+    let mut x = vec![0.0; nd];
+    (0..grid.len())
+        .map(|s| {
+            grid.state(s, &mut x);
+            (0..nd)
+                .map(|d| ((lower[d] - x[d]).max(x[d] - upper[d]) * scale[d]).max(-1.0))
+                .fold(-1.0, f64::max)
+        })
+        .collect()
+}
+
+/// Cost-to-go (and level set) of stage `k + 1` as seen from stage `k`.
 enum Next<'a> {
     Grid(&'a StateGrid, &'a [f64]),
     Line(&'a CostToGo1d),
+    LevelSet(&'a StateGrid, &'a [f64], &'a [f64]),
 }
 
 impl Next<'_> {
+    /// (cost-to-go, level set) at `y`; the level set is `-inf` outside the level-set mode.
     #[inline]
-    fn value(&self, y: &[f64]) -> f64 {
+    fn value(&self, y: &[f64]) -> (f64, f64) {
         match self {
-            Next::Grid(g, j) => g.interpolate(j, y),
-            Next::Line(c) => c.value(y[0]),
+            Next::Grid(g, j) => (g.interpolate(j, y), f64::NEG_INFINITY),
+            Next::Line(c) => (c.value(y[0]), f64::NEG_INFINITY),
+            Next::LevelSet(g, j, v) => (g.interpolate(j, y), g.interpolate(v, y)),
         }
     }
 }
 
-/// Min over the candidate controls at `x`: (value, candidate index, lowest landing, highest landing).
-#[allow(clippy::too_many_arguments)]
-fn minimise<P: Problem>(
-    p: &P,
-    k: usize,
-    s: usize,
-    x: &[f64],
-    ubuf: &mut Vec<f64>,
-    nxt: &mut [f64],
-    next: &Next<'_>,
-) -> Result<(f64, u32, f64, f64), DpError> {
+/// Per-work-item buffers, allocated once per backward pass.
+struct Scratch {
+    x: Vec<f64>,
+    nxt: Vec<f64>,
+    best_next: Vec<f64>,
+    ubuf: Vec<f64>,
+    err: Option<DpError>,
+}
+
+impl Scratch {
+    fn new(nd: usize) -> Self {
+        Scratch {
+            x: vec![0.0; nd],
+            nxt: vec![0.0; nd],
+            best_next: vec![0.0; nd],
+            ubuf: Vec::new(),
+            err: None,
+        }
+    }
+}
+
+/// The outcome of minimising over the candidates at one state.
+#[derive(Debug, Clone, Copy)]
+struct Choice {
+    /// Cost-to-go (`+inf` when no candidate qualifies).
+    value: f64,
+    /// Candidate index (`u32::MAX` when none).
+    arg: u32,
+    /// Stage cost of the chosen candidate.
+    cost: f64,
+    /// Level set at the state (min over candidates of the next level set); `-inf` outside that mode.
+    level: f64,
+    /// Lowest and highest first coordinate of the admissible landings (for boundary lines).
+    lo: f64,
+    hi: f64,
+}
+
+/// Minimises over the candidate controls at `sc.x`; the chosen next state is left in `sc.best_next`.
+/// In the level-set mode, candidates that land inside the next level set (`<= SNAP`) compete on
+/// cost; when there is none, the candidate with the lowest level set is chosen (Elbert et al. 2013).
+fn minimise<P: Problem>(p: &P, k: usize, s: usize, sc: &mut Scratch, next: &Next<'_>) -> Result<Choice, DpError> {
     let m = p.control_dim();
-    ubuf.clear();
-    p.controls(k, x, ubuf);
-    if !ubuf.len().is_multiple_of(m) {
+    sc.ubuf.clear();
+    p.controls(k, &sc.x, &mut sc.ubuf);
+    if !sc.ubuf.len().is_multiple_of(m) {
         return Err(DpError::Dimension {
             what: format!("controls at stage {k}, state {s}"),
             expected: m,
-            got: ubuf.len() % m,
+            got: sc.ubuf.len() % m,
         });
     }
-    let mut best = f64::INFINITY;
-    let mut arg = u32::MAX;
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for (ui, u) in ubuf.chunks_exact(m).enumerate() {
-        let c = match p.step(k, x, u, nxt) {
+    let mut best = Choice {
+        value: f64::INFINITY,
+        arg: u32::MAX,
+        cost: f64::INFINITY,
+        level: f64::INFINITY,
+        lo: f64::INFINITY,
+        hi: f64::NEG_INFINITY,
+    };
+    let level_mode = matches!(next, Next::LevelSet(..));
+    // Best by level set when nothing is feasible: (level, value, arg, cost).
+    let mut fallback = (f64::INFINITY, f64::INFINITY, u32::MAX, f64::INFINITY);
+    let mut min_level = f64::INFINITY;
+    let nd = sc.nxt.len();
+    for (ui, u) in sc.ubuf.chunks_exact(m).enumerate() {
+        let c = match p.step(k, &sc.x, u, &mut sc.nxt) {
             None => continue,
             Some(c) if c.is_nan() => {
                 return Err(DpError::NaN {
@@ -270,7 +367,7 @@ fn minimise<P: Problem>(
             Some(c) if c >= INF_THRESHOLD => continue,
             Some(c) => c,
         };
-        if let Some(d) = nxt.iter().position(|v| v.is_nan()) {
+        if let Some(d) = sc.nxt.iter().position(|v| v.is_nan()) {
             return Err(DpError::NaN {
                 what: format!("next state coordinate {d}"),
                 stage: k,
@@ -278,25 +375,51 @@ fn minimise<P: Problem>(
                 control: ui,
             });
         }
-        lo = lo.min(nxt[0]);
-        hi = hi.max(nxt[0]);
-        let v = c + next.value(nxt);
-        if v < best {
-            best = v;
-            arg = ui as u32;
+        best.lo = best.lo.min(sc.nxt[0]);
+        best.hi = best.hi.max(sc.nxt[0]);
+        let (jv, lv) = next.value(&sc.nxt);
+        let total = c + jv;
+        if !(total < INF_THRESHOLD) || !(lv < INF_THRESHOLD) {
+            continue;
+        }
+        min_level = min_level.min(lv);
+        if !level_mode || lv <= SNAP {
+            if total < best.value {
+                best.value = total;
+                best.arg = ui as u32;
+                best.cost = c;
+                best.best_next_copy(&sc.nxt, &mut sc.best_next, nd);
+            }
+        } else if best.arg == u32::MAX && (lv < fallback.0 || (lv == fallback.0 && total < fallback.1)) {
+            fallback = (lv, total, ui as u32, c);
+            best.best_next_copy(&sc.nxt, &mut sc.best_next, nd);
         }
     }
-    if best >= INF_THRESHOLD {
-        best = f64::INFINITY;
-        arg = u32::MAX;
+    if level_mode {
+        best.level = min_level;
+        if best.arg == u32::MAX && fallback.2 != u32::MAX {
+            best.value = fallback.1;
+            best.arg = fallback.2;
+            best.cost = fallback.3;
+        }
+    } else {
+        best.level = f64::NEG_INFINITY;
     }
-    Ok((best, arg, lo, hi))
+    Ok(best)
+}
+
+impl Choice {
+    #[inline]
+    fn best_next_copy(&self, from: &[f64], to: &mut [f64], nd: usize) {
+        to[..nd].copy_from_slice(&from[..nd]);
+    }
 }
 
 /// Backward recursion of the generic engine in the current rayon pool.
 ///
-/// Memory: `(N + 1) * grid.len()` `f64` values and `N * grid.len()` `u32` policy entries.
-/// [`Terminal::BoundaryLine`] needs a grid of exactly one regular continuous dimension.
+/// Memory: `(N + 1) * grid.len()` `f64` values (twice that with [`Terminal::LevelSet`]) and
+/// `N * grid.len()` `u32` policy entries. [`Terminal::BoundaryLine`] needs a grid of exactly one
+/// regular continuous dimension.
 pub fn backward<P: Problem>(p: &P, grid: &StateGrid, terminal: &Terminal) -> Result<Solution, DpError> {
     backward_observed(p, grid, terminal, &mut |_| {})
 }
@@ -352,12 +475,23 @@ pub fn backward_observed<P: Problem>(
         }
         _ => None,
     };
+    let jn = terminal_values(grid, terminal)?;
+    let mut level = match terminal {
+        Terminal::LevelSet { lower, upper, .. } => {
+            let mut v = vec![f64::INFINITY; (n_stages + 1) * nx];
+            v[n_stages * nx..].copy_from_slice(&level_set_terminal(grid, lower, upper));
+            Some(v)
+        }
+        _ => None,
+    };
     let mut j = vec![f64::INFINITY; (n_stages + 1) * nx];
     let mut policy = vec![u32::MAX; n_stages * nx];
-    let jn = terminal_values(grid, terminal)?;
     j[n_stages * nx..].copy_from_slice(&jn);
     let mut line_next = lines.as_ref().map(|l| CostToGo1d::new(&l.grid));
     let mut ext = vec![(0.0, 0.0); nx];
+    let mut lv_stage = vec![0.0; nx];
+    let n_chunks = nx.div_ceil(CHUNK);
+    let mut scratch: Vec<Scratch> = (0..n_chunks).map(|_| Scratch::new(nd)).collect();
     for k in (0..n_stages).rev() {
         let (jk, jn) = j.split_at_mut((k + 1) * nx);
         let jk = &mut jk[k * nx..];
@@ -365,49 +499,53 @@ pub fn backward_observed<P: Problem>(
         if let (Some(l), Some(c)) = (lines.as_ref(), line_next.as_mut()) {
             c.rebuild(jn, l.feasible[k + 1]);
         }
-        let next = match line_next.as_ref() {
-            Some(c) => Next::Line(c),
-            None => Next::Grid(grid, jn),
+        let vn = level.as_ref().map(|v| &v[(k + 1) * nx..(k + 2) * nx]);
+        let next = match (line_next.as_ref(), vn) {
+            (Some(c), _) => Next::Line(c),
+            (None, Some(v)) => Next::LevelSet(grid, jn, v),
+            (None, None) => Next::Grid(grid, jn),
         };
         let pk = &mut policy[k * nx..(k + 1) * nx];
-        let errors: Vec<Option<DpError>> = jk
-            .par_chunks_mut(CHUNK)
+        jk.par_chunks_mut(CHUNK)
             .zip(pk.par_chunks_mut(CHUNK))
             .zip(ext.par_chunks_mut(CHUNK))
+            .zip(lv_stage.par_chunks_mut(CHUNK))
+            .zip(scratch.par_iter_mut())
             .enumerate()
-            .map(|(c, ((jc, pc), ec))| {
-                let mut x = vec![0.0; nd];
-                let mut nxt = vec![0.0; nd];
-                let mut ubuf = Vec::new();
+            .for_each(|(c, ((((jc, pc), ec), lc), sc))| {
+                sc.err = None;
                 for o in 0..jc.len() {
                     let s = c * CHUNK + o;
-                    grid.state(s, &mut x);
-                    match minimise(p, k, s, &x, &mut ubuf, &mut nxt, &next) {
-                        Ok((v, a, lo, hi)) => {
-                            jc[o] = v;
-                            pc[o] = a;
-                            ec[o] = (lo, hi);
+                    grid.state(s, &mut sc.x);
+                    match minimise(p, k, s, sc, &next) {
+                        Ok(ch) => {
+                            jc[o] = ch.value;
+                            pc[o] = ch.arg;
+                            ec[o] = (ch.lo, ch.hi);
+                            lc[o] = ch.level;
                         }
-                        Err(e) => return Some(e),
+                        Err(e) => {
+                            sc.err = Some(e);
+                            return;
+                        }
                     }
                 }
-                None
-            })
-            .collect();
-        if let Some(e) = errors.into_iter().flatten().next() {
+            });
+        if let Some(e) = scratch.iter_mut().find_map(|sc| sc.err.take()) {
             return Err(e);
         }
+        if let Some(v) = level.as_mut() {
+            v[k * nx..(k + 1) * nx].copy_from_slice(&lv_stage);
+        }
         if let (Some(l), Some(c)) = (lines.as_mut(), line_next.as_ref()) {
-            let cell = std::cell::RefCell::new((vec![0.0; 1], vec![0.0; 1], Vec::new()));
-            let eval = |x0: f64| -> Result<(f64, f64, f64), DpError> {
-                let mut r = cell.borrow_mut();
-                let (x, nxt, ubuf) = &mut *r;
-                x[0] = x0;
-                let (v, _, lo, hi) = minimise(p, k, 0, x, ubuf, nxt, &Next::Line(c))?;
-                Ok((v, lo, hi))
+            let cell = std::cell::RefCell::new(Scratch::new(1));
+            let eval = |x0: f64| -> Result<Choice, DpError> {
+                let mut sc = cell.borrow_mut();
+                sc.x[0] = x0;
+                minimise(p, k, 0, &mut sc, &Next::Line(c))
             };
-            let mut extreme = |x: f64| eval(x).map(|(_, lo, hi)| (lo, hi));
-            let mut value_at = |x: f64| eval(x).map(|(v, _, _)| v);
+            let mut extreme = |x: f64| eval(x).map(|ch| (ch.lo, ch.hi));
+            let mut value_at = |x: f64| eval(x).map(|ch| ch.value);
             let b = propagate(
                 k,
                 n_stages,
@@ -426,10 +564,18 @@ pub fn backward_observed<P: Problem>(
             }
             l.feasible[k] = b;
         }
-        let any = jk.iter().any(|v| v.is_finite())
-            || lines
-                .as_ref()
-                .is_some_and(|l| l.feasible[k].j_lo.is_finite() || l.feasible[k].j_hi.is_finite());
+        let any = match level.as_ref() {
+            Some(v) => jk
+                .iter()
+                .zip(&v[k * nx..(k + 1) * nx])
+                .any(|(j, l)| j.is_finite() && *l <= SNAP),
+            None => {
+                jk.iter().any(|v| v.is_finite())
+                    || lines
+                        .as_ref()
+                        .is_some_and(|l| l.feasible[k].j_lo.is_finite() || l.feasible[k].j_hi.is_finite())
+            }
+        };
         if !any {
             return Err(DpError::Infeasible {
                 stage: k,
@@ -445,6 +591,7 @@ pub fn backward_observed<P: Problem>(
         j,
         policy,
         lines,
+        level,
         terminal: terminal.clone(),
     })
 }
@@ -458,10 +605,18 @@ impl Solution {
     pub fn stages(&self) -> usize {
         self.stages
     }
-    /// Cost-to-go `J_k` at the grid states (`k = 0..=N`, `+inf` = infeasible).
+    /// Cost-to-go `J_k` at the grid states (`k = 0..=N`, `+inf` = infeasible). With
+    /// [`Terminal::LevelSet`] it is finite also where the final window is unreachable (it is then
+    /// the cost of approaching it best); [`Solution::level_set`] tells which.
     pub fn cost_to_go(&self, k: usize) -> &[f64] {
         let nx = self.grid.len();
         &self.j[k * nx..(k + 1) * nx]
+    }
+    /// Level-set function at the grid states of stage `k` (`<= SNAP`: the final window is
+    /// reachable), with [`Terminal::LevelSet`] only.
+    pub fn level_set(&self, k: usize) -> Option<&[f64]> {
+        let nx = self.grid.len();
+        self.level.as_ref().map(|v| &v[k * nx..(k + 1) * nx])
     }
     /// Optimal candidate index (into the list [`Problem::controls`] returns) at the grid states of
     /// stage `k < N` (`u32::MAX` = infeasible).
@@ -482,16 +637,21 @@ impl Solution {
         })
     }
 
-    /// Interpolated cost-to-go `J_k(x)` (`+inf` when infeasible).
+    /// Interpolated cost-to-go `J_k(x)` (`+inf` when infeasible, including outside the level set).
     pub fn value(&self, k: usize, x: &[f64]) -> f64 {
-        match self.line_at(k) {
-            Some(c) => c.value(x[0]),
-            None => self.grid.interpolate(self.cost_to_go(k), x),
+        if let Some(c) = self.line_at(k) {
+            return c.value(x[0]);
         }
+        if let Some(v) = self.level_set(k) {
+            if !(self.grid.interpolate(v, x) <= SNAP) {
+                return f64::INFINITY;
+            }
+        }
+        self.grid.interpolate(self.cost_to_go(k), x)
     }
 
     /// Forward pass from `x0`: the candidate controls at the actual state are re-minimised against
-    /// the stored cost-to-go at every stage.
+    /// the stored cost-to-go (and level set) at every stage.
     pub fn forward<P: Problem>(&self, p: &P, x0: &[f64]) -> Result<Trajectory, DpError> {
         let nd = self.grid.ndim();
         if x0.len() != nd {
@@ -533,12 +693,10 @@ impl Solution {
             });
         }
         let m = self.control_dim;
-        let mut x = x0.to_vec();
-        let mut nxt = vec![0.0; nd];
-        let mut best_next = vec![0.0; nd];
-        let mut ubuf = Vec::new();
+        let mut sc = Scratch::new(nd);
+        sc.x.copy_from_slice(x0);
         let mut traj = Trajectory {
-            x: vec![x.clone()],
+            x: vec![x0.to_vec()],
             u: Vec::with_capacity(self.stages),
             stage_cost: Vec::with_capacity(self.stages),
             terminal_cost: 0.0,
@@ -546,55 +704,52 @@ impl Solution {
         };
         for k in 0..self.stages {
             let line = self.line_at(k + 1);
-            let next = match line.as_ref() {
-                Some(c) => Next::Line(c),
-                None => Next::Grid(&self.grid, self.cost_to_go(k + 1)),
+            let next = match (line.as_ref(), self.level_set(k + 1)) {
+                (Some(c), _) => Next::Line(c),
+                (None, Some(v)) => Next::LevelSet(&self.grid, self.cost_to_go(k + 1), v),
+                (None, None) => Next::Grid(&self.grid, self.cost_to_go(k + 1)),
             };
-            ubuf.clear();
-            p.controls(k, &x, &mut ubuf);
-            let mut best = f64::INFINITY;
-            let mut choice: Option<(usize, f64)> = None;
-            for (ui, u) in ubuf.chunks_exact(m).enumerate() {
-                let c = match p.step(k, &x, u, &mut nxt) {
-                    None => continue,
-                    Some(c) if c.is_nan() => {
-                        return Err(DpError::NaN {
-                            what: "stage cost (forward pass)".into(),
-                            stage: k,
-                            state: 0,
-                            control: ui,
-                        })
-                    }
-                    Some(c) if c >= INF_THRESHOLD => continue,
-                    Some(c) => c,
-                };
-                let v = c + next.value(&nxt);
-                if v < best {
-                    best = v;
-                    choice = Some((ui, c));
-                    best_next.copy_from_slice(&nxt);
-                }
+            let ch = minimise(p, k, 0, &mut sc, &next)?;
+            if ch.arg == u32::MAX {
+                return Err(DpError::Infeasible {
+                    stage: k,
+                    stages: self.stages,
+                });
             }
-            let (ui, c) = choice.ok_or(DpError::Infeasible {
-                stage: k,
-                stages: self.stages,
-            })?;
+            let ui = ch.arg as usize;
             if let Some(l) = line.as_ref() {
-                best_next[0] = l.snap(best_next[0]);
+                sc.best_next[0] = l.snap(sc.best_next[0]);
             }
-            for (d, v) in best_next.iter_mut().enumerate() {
+            for (d, v) in sc.best_next.iter_mut().enumerate() {
                 if self.grid.cont[d].is_none() {
                     *v = v.round();
                 }
             }
-            x.copy_from_slice(&best_next);
+            let Scratch { x, best_next, ubuf, .. } = &mut sc;
+            x.copy_from_slice(best_next);
             traj.u.push(ubuf[ui * m..(ui + 1) * m].to_vec());
-            traj.stage_cost.push(c);
+            traj.stage_cost.push(ch.cost);
             traj.x.push(x.clone());
         }
-        let interp = self.value(self.stages, &x);
+        let x = &sc.x;
+        if let Terminal::LevelSet { lower, upper, .. } = &self.terminal {
+            let inside = (0..nd).all(|d| {
+                x[d] >= lower[d] - 1e-9 * lower[d].abs().max(1.0) && x[d] <= upper[d] + 1e-9 * upper[d].abs().max(1.0)
+            });
+            if !inside {
+                return Err(DpError::Infeasible {
+                    stage: self.stages,
+                    stages: self.stages,
+                });
+            }
+        }
+        let interp = self.grid.interpolate(self.cost_to_go(self.stages), x);
+        let interp = match self.line_at(self.stages) {
+            Some(c) => c.value(x[0]),
+            None => interp,
+        };
         traj.terminal_cost = if interp.is_finite() {
-            self.terminal.formula(&x).unwrap_or(interp)
+            self.terminal.formula(x).unwrap_or(interp)
         } else {
             interp
         };

@@ -305,6 +305,9 @@ fn terminal_1d(grid: &RegularGrid, terminal: &Terminal) -> Result<(Vec<f64>, Bou
             };
             Ok((j, b, true))
         }
+        Terminal::LevelSet { .. } => Err(DpError::Unsupported(
+            "the level-set terminal is implemented in the generic engine; use BoundaryLine with the 1-D kernel".into(),
+        )),
         Terminal::Values(v) => {
             if v.len() != grid.len() {
                 return Err(DpError::Dimension {

@@ -24,6 +24,17 @@ pub enum Terminal {
         target: f64,
         weight: f64,
     },
+    /// Final window `x_N,d ∈ [lower[d], upper[d]]` for any number of dimensions by the level-set
+    /// method of Elbert, Ebbesen & Guzzella (2013) (generic engine only): besides `J` the engine
+    /// propagates a level-set function (the largest bound violation, in cells, interpolated linearly),
+    /// so the cost-to-go stays finite and unpolluted next to the infeasible region; a control is
+    /// admissible when it lands where the level set is `<= SNAP`. Cost inside: `Σ weight (x - target)²`.
+    LevelSet {
+        lower: Vec<f64>,
+        upper: Vec<f64>,
+        target: Vec<f64>,
+        weight: Vec<f64>,
+    },
     /// `J_N` at every grid state (linear index order of the grid), `+inf` = infeasible.
     Values(Vec<f64>),
 }
@@ -53,6 +64,16 @@ impl Terminal {
             weight: 0.0,
         }
     }
+    /// Final state anywhere in the box `[lower, upper]` at no cost (level sets, generic engine, any dims).
+    pub fn level_set(lower: Vec<f64>, upper: Vec<f64>) -> Self {
+        let n = lower.len();
+        Terminal::LevelSet {
+            lower,
+            upper,
+            target: vec![0.0; n],
+            weight: vec![0.0; n],
+        }
+    }
     /// Final state anywhere in `[lower, upper]` at no cost (boundary lines, one continuous state).
     pub fn window(lower: f64, upper: f64) -> Self {
         Terminal::BoundaryLine {
@@ -79,6 +100,14 @@ impl Terminal {
                     .sum(),
             ),
             Terminal::BoundaryLine { target, weight, .. } => Some(weight * (x[0] - target).powi(2)),
+            Terminal::LevelSet { target, weight, .. } => Some(
+                x.iter()
+                    .zip(target)
+                    .zip(weight)
+                    .filter(|(_, w)| **w != 0.0)
+                    .map(|((x, t), w)| w * (x - t).powi(2))
+                    .sum(),
+            ),
             Terminal::Values(_) => None,
         }
     }

@@ -779,3 +779,99 @@ fn infeasible_names_stage_where_reachability_is_lost() {
     );
     assert!(sol.forward(&Shrinking, &[1.0]).is_ok());
 }
+
+// ---------------------------------------------------------------------------------------------
+// Level-set method (Elbert et al. 2013) for final windows in several dimensions.
+
+fn brute_mixed_window(p: &Mixed, k: usize, g: usize, x: usize) -> f64 {
+    if k == p.cost.len() {
+        return if g == 1 && (2..=3).contains(&x) {
+            0.5 * (x as f64 - 2.0).powi(2)
+        } else {
+            f64::INFINITY
+        };
+    }
+    (0..9)
+        .filter_map(|c| p.apply(k, g, x, c))
+        .map(|(g2, x2, c)| c + brute_mixed_window(p, k + 1, g2, x2))
+        .fold(f64::INFINITY, f64::min)
+}
+
+#[test]
+fn level_set_window_in_two_dimensions_equals_brute_force() {
+    let grid = StateGrid::new(vec![
+        Dim::Discrete(NG),
+        Dim::regular(0.0, (NXM - 1) as f64, NXM).unwrap(),
+    ])
+    .unwrap();
+    let term = Terminal::LevelSet {
+        lower: vec![1.0, 2.0],
+        upper: vec![1.0, 3.0],
+        target: vec![0.0, 2.0],
+        weight: vec![0.0, 0.5],
+    };
+    for seed in [3u64, 5, 13] {
+        let p = Mixed::new(seed, 4);
+        let sol = backward(&p, &grid, &term).unwrap();
+        let mut finite = 0;
+        for g in 0..NG {
+            for x in 0..NXM {
+                let bf = brute_mixed_window(&p, 0, g, x);
+                let st = [g as f64, x as f64];
+                assert_eq!(sol.value(0, &st), bf, "seed {seed}, state ({g}, {x})");
+                if bf.is_finite() {
+                    finite += 1;
+                    let t = sol.forward(&p, &st).unwrap();
+                    assert_eq!(t.total_cost, bf);
+                    let xf = t.x.last().unwrap();
+                    assert!(xf[0] == 1.0 && (2.0..=3.0).contains(&xf[1]), "final state {xf:?}");
+                } else {
+                    assert!(matches!(sol.forward(&p, &st), Err(DpError::Infeasible { .. })));
+                }
+            }
+        }
+        assert!(finite > 5, "test problem too constrained");
+    }
+}
+
+#[test]
+fn level_set_and_boundary_line_agree_on_smooth_window() {
+    let p = Smooth::with_controls(2, 5, 21);
+    let fin = |x: f64| if (0.58..=0.62).contains(&x) { 0.0 } else { f64::INFINITY };
+    let bf = brute_smooth(&p, 0, 0.1, &fin);
+    let rg = RegularGrid::new(0.0, 1.0, 201).unwrap();
+    let grid = StateGrid::new(vec![Dim::Continuous(rg.values())]).unwrap();
+    let ls = backward(&p, &grid, &Terminal::level_set(vec![0.58], vec![0.62])).unwrap();
+    let t = ls.forward(&p, &[0.1]).unwrap();
+    let xf = t.x.last().unwrap()[0];
+    assert!((0.58..=0.62).contains(&xf), "final state {xf}");
+    let us: Vec<usize> =
+        t.u.iter()
+            .map(|u| p.us.iter().position(|v| *v == u[0]).unwrap())
+            .collect();
+    let true_cost = replay(&p, 0.1, &us, &fin);
+    assert!(
+        true_cost >= bf - 1e-12 && true_cost - bf < 0.02,
+        "{true_cost} vs brute force {bf}"
+    );
+    let bl = backward_1d(&p, &rg, &Terminal::window(0.58, 0.62))
+        .unwrap()
+        .forward(&p, 0.1)
+        .unwrap();
+    assert!(
+        (bl.total_cost - t.total_cost).abs() < 0.02,
+        "{} vs {}",
+        bl.total_cost,
+        t.total_cost
+    );
+    // Thread-count independence of the level-set mode.
+    let run = |n: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
+        pool.install(|| backward(&p, &grid, &Terminal::level_set(vec![0.58], vec![0.62])).unwrap())
+    };
+    let (a, b) = (run(1), run(2));
+    for k in 0..=5 {
+        assert_eq!(a.cost_to_go(k), b.cost_to_go(k));
+        assert_eq!(a.level_set(k), b.level_set(k));
+    }
+}
