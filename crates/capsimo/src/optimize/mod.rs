@@ -1,0 +1,460 @@
+//! The optimal power split (paper Sections 3.8–3.9): the parallel HEV's
+//! minimum-fuel problem (eq. 19) posed on the quasi-static model and solved by
+//! the DP engine of `capsimo-dp` (fast one-state kernel, penalty or exact
+//! final soc), plus the rule-based reference, grid-convergence sweeps and the
+//! conventional car's replay, all on the same stages.
+
+use std::time::Instant;
+
+use capsimo_dp::{backward_1d, CostLayout, DpError, Problem1d, RegularGrid, StageTables, Terminal};
+use rayon::prelude::*;
+
+use crate::quasistatic::{simulate_parallel, soc_rate_per_s, FuelMap, ParallelProblem, Run, SocMap, Stage};
+use crate::study::{FinalState, OptimizeSettings};
+use crate::{Error, Result};
+
+/// The optimum of one parallel configuration and what it cost to find it.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct Optimum {
+    /// The optimal run on the quasi-static model (soc, split, fuel per stage).
+    pub run: Run,
+    /// The optimal EM force per stage [N] (the policy replayed in the dynamic model).
+    pub f_em_n: Vec<f64>,
+    /// Cost the DP predicted from soc_0 [kg, penalty included].
+    pub predicted_cost_kg: f64,
+    /// Grid sizes used: |X|, max |U| per stage, |T|.
+    pub soc_points: usize,
+    pub control_points: usize,
+    pub stages: usize,
+    /// Wall time of building the problem, the backward and the forward pass [s].
+    pub wall_s: f64,
+    /// (state, control) evaluations of the backward pass.
+    pub evaluations: u64,
+}
+
+impl Optimum {
+    /// Backward-pass evaluations per second of wall time.
+    pub fn evaluations_per_s(&self) -> f64 {
+        if self.wall_s > 0.0 {
+            self.evaluations as f64 / self.wall_s
+        } else {
+            0.0
+        }
+    }
+}
+
+/// [`ParallelProblem`] seen by the DP kernel: controls padded to a common
+/// count with infeasible slots, soc increments evaluated from f_EM.
+struct Kernel<'p, 'a> {
+    p: &'p ParallelProblem<'a>,
+    nu: usize,
+}
+
+impl Problem1d for Kernel<'_, '_> {
+    fn stages(&self) -> usize {
+        self.p.len()
+    }
+    fn controls(&self) -> usize {
+        self.nu
+    }
+    fn cost_layout(&self) -> CostLayout {
+        CostLayout::PerControl
+    }
+    fn fill(&self, k: usize, grid: &RegularGrid, t: &mut StageTables) -> std::result::Result<(), DpError> {
+        let nu = self.nu;
+        let (cost, dx) = t.tables_mut();
+        let fk = self.p.fuel_kg(k);
+        cost[..fk.len()].copy_from_slice(fk);
+        cost[fk.len()..].fill(f64::INFINITY);
+        let u = self.p.controls_n(k);
+        let s = self.p.stages[k];
+        let em = self.p.em_map();
+        dx.par_chunks_mut(nu).enumerate().for_each(|(i, row)| {
+            let soc = grid.value(i);
+            for (d, &f) in row.iter_mut().zip(u) {
+                *d = s.dt_s * soc_rate_per_s(em, &s, f, soc);
+            }
+            row[u.len()..].fill(f64::INFINITY);
+        });
+        Ok(())
+    }
+    fn fill_at(&self, k: usize, x: f64, cost: &mut [f64], dx: &mut [f64]) -> std::result::Result<(), DpError> {
+        let fk = self.p.fuel_kg(k);
+        cost[..fk.len()].copy_from_slice(fk);
+        cost[fk.len()..].fill(f64::INFINITY);
+        let u = self.p.controls_n(k);
+        let s = self.p.stages[k];
+        for (d, &f) in dx.iter_mut().zip(u) {
+            *d = s.dt_s * soc_rate_per_s(self.p.em_map(), &s, f, x);
+        }
+        dx[u.len()..].fill(f64::INFINITY);
+        Ok(())
+    }
+}
+
+/// How the final soc is to be met.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FinalSoc {
+    /// c·(soc(t_f) − soc_f)² added to the cost (paper eq. 20).
+    Penalty { soc_f: f64, c_kg: f64 },
+    /// soc(t_f) = soc_f exactly (boundary lines).
+    Exact { soc_f: f64 },
+}
+
+impl FinalSoc {
+    /// From the study's `[optimize]` table.
+    pub fn from_settings(o: &OptimizeSettings) -> Self {
+        match o.final_state {
+            FinalState::Penalty => FinalSoc::Penalty {
+                soc_f: o.soc_final,
+                c_kg: o.penalty,
+            },
+            FinalState::Exact => FinalSoc::Exact { soc_f: o.soc_final },
+        }
+    }
+
+    /// The DP terminal condition on a grid of step `h`. An exact final soc is
+    /// posed as the boundary-line window soc_f ± h: with a zero-width window
+    /// only the grid states from which some gridded control lands exactly on
+    /// soc_f would keep a finite cost at the last stage, which starves the
+    /// recursion. [`land_exactly`] then moves the end of the forward run onto
+    /// soc_f.
+    fn terminal(self, h: f64) -> Terminal {
+        match self {
+            FinalSoc::Penalty { soc_f, c_kg } => Terminal::penalty(vec![soc_f], vec![c_kg]),
+            FinalSoc::Exact { soc_f } => Terminal::window(soc_f - h, soc_f + h),
+        }
+    }
+
+    fn target(self) -> f64 {
+        match self {
+            FinalSoc::Penalty { soc_f, .. } | FinalSoc::Exact { soc_f } => soc_f,
+        }
+    }
+}
+
+/// The grids and bounds of one DP solve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DpSetup {
+    pub soc_initial: f64,
+    pub soc_min: f64,
+    pub soc_max: f64,
+    pub soc_points: usize,
+    pub control_points: usize,
+    pub final_soc: FinalSoc,
+}
+
+impl DpSetup {
+    /// From the study's `[optimize]` table.
+    pub fn from_settings(o: &OptimizeSettings) -> Self {
+        DpSetup {
+            soc_initial: o.soc_initial,
+            soc_min: o.soc_min,
+            soc_max: o.soc_max,
+            soc_points: o.soc_points,
+            control_points: o.control_points,
+            final_soc: FinalSoc::from_settings(o),
+        }
+    }
+}
+
+/// Translates a DP failure into the library error, naming the constraint and the step.
+fn dp_error(e: DpError, stages: &[Stage], setup: &DpSetup) -> Error {
+    match e {
+        DpError::Infeasible { stage, stages: n } => {
+            let t = stages
+                .get(stage)
+                .map_or_else(|| stages.last().map_or(0.0, |s| s.t_s + s.dt_s), |s| s.t_s);
+            let (constraint, message) = if stage >= n {
+                (
+                    "soc(t_f) = soc_f (19e)".to_string(),
+                    format!(
+                        "no admissible split reaches the final soc {} from soc_0 = {} within [{}, {}]",
+                        setup.final_soc.target(),
+                        setup.soc_initial,
+                        setup.soc_min,
+                        setup.soc_max
+                    ),
+                )
+            } else {
+                (
+                    "soc(t) in [soc_min, soc_max] (19f)".to_string(),
+                    format!(
+                        "no admissible split keeps soc inside [{}, {}] from here on",
+                        setup.soc_min, setup.soc_max
+                    ),
+                )
+            };
+            Error::Infeasible {
+                step: stage,
+                time_s: t,
+                constraint,
+                message,
+            }
+        }
+        other => Error::Other(format!("dynamic programming failed: {other}")),
+    }
+}
+
+/// Solves eq. 19 for the parallel HEV on `stages` with the maps `fuel`
+/// (f_ICE) and `em` (f_EM). Errors name the constraint and the time step.
+pub fn optimize_parallel(stages: &[Stage], fuel: &dyn FuelMap, em: &dyn SocMap, setup: &DpSetup) -> Result<Optimum> {
+    let started = Instant::now();
+    if !(setup.soc_min < setup.soc_max) {
+        return Err(Error::config(
+            "study",
+            "optimize.soc_min",
+            format!("the soc window [{}, {}] is empty", setup.soc_min, setup.soc_max),
+        ));
+    }
+    let target = setup.final_soc.target();
+    if !(setup.soc_min..=setup.soc_max).contains(&target) {
+        return Err(Error::config(
+            "study",
+            "optimize.soc_final",
+            format!(
+                "{target} lies outside the soc window [{}, {}]: unreachable",
+                setup.soc_min, setup.soc_max
+            ),
+        ));
+    }
+    if !(setup.soc_min..=setup.soc_max).contains(&setup.soc_initial) {
+        return Err(Error::config(
+            "study",
+            "optimize.soc_initial",
+            format!(
+                "{} lies outside the soc window [{}, {}]",
+                setup.soc_initial, setup.soc_min, setup.soc_max
+            ),
+        ));
+    }
+    let p = ParallelProblem::new(
+        stages.to_vec(),
+        fuel,
+        em,
+        setup.control_points,
+        setup.soc_min,
+        setup.soc_max,
+    )?;
+    let grid = RegularGrid::new(setup.soc_min, setup.soc_max, setup.soc_points)
+        .map_err(|e| Error::config("study", "optimize.soc_points", e.to_string()))?;
+    let kernel = Kernel {
+        p: &p,
+        nu: p.max_controls(),
+    };
+    let sol =
+        backward_1d(&kernel, &grid, &setup.final_soc.terminal(grid.step())).map_err(|e| dp_error(e, stages, setup))?;
+    let traj = sol
+        .forward(&kernel, setup.soc_initial)
+        .map_err(|e| dp_error(e, stages, setup))?;
+    let mut f_em_n: Vec<f64> = traj
+        .u
+        .iter()
+        .enumerate()
+        .map(|(k, &u)| p.controls_n(k).get(u).copied().unwrap_or(0.0))
+        .collect();
+    if let FinalSoc::Exact { soc_f } = setup.final_soc {
+        land_exactly(&p, setup.soc_initial, soc_f, &mut f_em_n)?;
+    }
+    let run = simulate_parallel(stages, fuel, em, setup.soc_initial, &f_em_n)?;
+    let evaluations = (0..p.len()).map(|k| (p.controls_n(k).len() * grid.len()) as u64).sum();
+    Ok(Optimum {
+        run,
+        f_em_n,
+        predicted_cost_kg: traj.total_cost,
+        soc_points: grid.len(),
+        control_points: setup.control_points,
+        stages: p.len(),
+        wall_s: started.elapsed().as_secs_f64(),
+        evaluations,
+    })
+}
+
+/// Moves the final soc of a policy exactly onto `soc_f`. The DP leaves the
+/// run within a grid step of soc_f; walking back from the last stage, each
+/// stage whose EM force can vary is tried at the end of its range in the
+/// needed direction: where that is enough its force is re-solved by bisection
+/// so that the run ends at soc_f, otherwise it stays at that end and the walk
+/// goes on. A target no stage can reach is an error naming (19e).
+pub fn land_exactly(p: &ParallelProblem<'_>, soc0: f64, soc_f: f64, f_em_n: &mut [f64]) -> Result<()> {
+    let end = |f: &[f64]| -> f64 {
+        let mut soc = soc0;
+        for (k, &u) in f.iter().enumerate() {
+            soc = p.soc_next(k, soc, u);
+        }
+        soc
+    };
+    let start = end(f_em_n);
+    if (start - soc_f).abs() <= 1e-12 {
+        return Ok(());
+    }
+    // More EM force discharges more: the end soc falls as F_EM rises.
+    let want_more = start > soc_f;
+    let fuel_ok = |k: usize, f: f64| {
+        let s = &p.stages[k];
+        let sp = crate::quasistatic::split_for_em(s, f);
+        crate::quasistatic::fuel_flow_kg_s(p.fuel_map(), s, sp.f_ice_n).is_finite()
+    };
+    let mut trial = f_em_n.to_vec();
+    for k in (0..p.len()).rev() {
+        let u = p.controls_n(k);
+        if u.len() < 2 {
+            continue;
+        }
+        let limit = if want_more { u[u.len() - 1] } else { u[0] };
+        let keep = trial[k];
+        trial[k] = limit;
+        let el = end(&trial);
+        if !(el.is_finite() && fuel_ok(k, limit)) {
+            trial[k] = keep;
+            continue;
+        }
+        let reached = if want_more { el <= soc_f } else { el >= soc_f };
+        if !reached {
+            continue;
+        }
+        let (mut a, mut b) = if want_more { (keep, limit) } else { (limit, keep) };
+        for _ in 0..100 {
+            let m = 0.5 * (a + b);
+            trial[k] = m;
+            let e = end(&trial);
+            // Non-finite ends (outside f_EM) count as "too far" towards `limit`'s side.
+            if e.is_finite() && e > soc_f {
+                a = m;
+            } else if e.is_finite() {
+                b = m;
+            } else if want_more {
+                b = m;
+            } else {
+                a = m;
+            }
+        }
+        trial[k] = 0.5 * (a + b);
+        if end(&trial).is_finite() {
+            f_em_n.copy_from_slice(&trial);
+            return Ok(());
+        }
+        trial[k] = limit;
+    }
+    let s = p.stages.last().copied().unwrap_or(crate::quasistatic::Stage {
+        t_s: 0.0,
+        dt_s: 0.0,
+        v_mps: 0.0,
+        f_w_n: 0.0,
+        gear: 0,
+    });
+    Err(Error::Infeasible {
+        step: p.len(),
+        time_s: s.t_s + s.dt_s,
+        constraint: "soc(t_f) = soc_f (19e)".to_string(),
+        message: format!("no EM forces within their ranges bring the final soc from {start} to {soc_f}"),
+    })
+}
+
+/// Recovers, stage by stage, the EM force that reproduces a recorded soc
+/// trajectory (`soc_at[k]` at the stage boundaries, from a dynamic run with the
+/// model's own controller): the force whose f_EM rate at the recorded soc
+/// matches the recorded mean rate, by bisection over the stage's admissible
+/// EM range (f_EM is monotone in F_EM); rates beyond the range are clamped to it.
+pub fn recover_em_policy(p: &ParallelProblem<'_>, soc_at: &[f64]) -> Result<Vec<f64>> {
+    if soc_at.len() != p.len() + 1 {
+        return Err(Error::Other(format!(
+            "recorded soc has {} values for {} stages (+1 needed)",
+            soc_at.len(),
+            p.len()
+        )));
+    }
+    let em = p.em_map();
+    let mut out = Vec::with_capacity(p.len());
+    for k in 0..p.len() {
+        let s = p.stages[k];
+        let u = p.controls_n(k);
+        let (lo, hi) = (u[0], u[u.len() - 1]);
+        let soc = soc_at[k];
+        let want = (soc_at[k + 1] - soc) / s.dt_s;
+        let rate = |f: f64| soc_rate_per_s(em, &s, f, soc);
+        // Extremes that are outside the map (NaN) are pulled in until finite.
+        let finite_end = |mut a: f64, b: f64| {
+            for _ in 0..60 {
+                if rate(a).is_finite() {
+                    return Some(a);
+                }
+                a = 0.5 * (a + b);
+            }
+            None
+        };
+        let mid = 0.5 * (lo + hi);
+        let (Some(a), Some(b)) = (finite_end(lo, mid), finite_end(hi, mid)) else {
+            out.push(0.0);
+            continue;
+        };
+        if b - a <= 0.0 {
+            out.push(a);
+            continue;
+        }
+        // soc rate falls as F_EM rises (discharging).
+        let (ra, rb) = (rate(a), rate(b));
+        let f = if want >= ra {
+            a
+        } else if want <= rb {
+            b
+        } else {
+            let (mut x0, mut x1) = (a, b);
+            for _ in 0..60 {
+                let m = 0.5 * (x0 + x1);
+                let r = rate(m);
+                if !r.is_finite() || r > want {
+                    x0 = m;
+                } else {
+                    x1 = m;
+                }
+            }
+            0.5 * (x0 + x1)
+        };
+        out.push(f);
+    }
+    Ok(out)
+}
+
+/// One point of a grid-convergence sweep.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ConvergencePoint {
+    pub soc_points: usize,
+    pub control_points: usize,
+    pub fuel_kg: f64,
+    pub fuel_l_per_100km: f64,
+    pub soc_final: f64,
+    pub wall_s: f64,
+}
+
+/// Solves the same problem on each (soc points, control points) pair.
+pub fn convergence(
+    stages: &[Stage],
+    fuel: &dyn FuelMap,
+    em: &dyn SocMap,
+    setup: &DpSetup,
+    grids: &[(usize, usize)],
+) -> Result<Vec<ConvergencePoint>> {
+    grids
+        .iter()
+        .map(|&(nx, nu)| {
+            let s = DpSetup {
+                soc_points: nx,
+                control_points: nu,
+                ..*setup
+            };
+            let o = optimize_parallel(stages, fuel, em, &s)?;
+            Ok(ConvergencePoint {
+                soc_points: nx,
+                control_points: nu,
+                fuel_kg: o.run.fuel_kg,
+                fuel_l_per_100km: o.run.l_per_100km(),
+                soc_final: o.run.soc_final(),
+                wall_s: o.wall_s,
+            })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,796 @@
+//! Quasi-static (backward) models of the parallel powertrain and of the
+//! conventional car (paper Section 3.2, eq. 4–6): the power balance on the
+//! dynamic model's true v_w, F_w and gear, the maps f_ICE and f_EM behind two
+//! small traits, the per-stage control sets of the optimizer and the fuel and
+//! soc bookkeeping that the optimizer, the replay and the report share.
+//!
+//! Modelling decisions (documented in GUIDE.md as well):
+//! * The single control is the EM force F_EM; for a given F_EM the engine
+//!   supplies F_ICE = max(F_w − F_EM, 0) and the friction brakes take the rest
+//!   (F_brk = F_w − F_EM − F_ICE ≤ 0). Burning fuel to brake it away again, or
+//!   driving the EM beyond F_w into the brakes, is never better, so no other
+//!   split is searched.
+//! * F_ICE = 0 means the engine is off and burns nothing (ṁ_f = 0): the paper's
+//!   criterion lets the ICE switch on and off instantly and for free. The same
+//!   rule applies to the conventional car (overrun cut-off while braking,
+//!   engine off at standstill), so the comparison measures hybridisation, not
+//!   stop-start.
+//! * Standstill (v_w below [`STANDSTILL_MPS`] averaged over a stage): no power
+//!   flows; ṁ_f = 0 and d soc/dt = f_EM(γ, v, 0, soc) when the map has that
+//!   point, else 0.
+//! * An EM at exactly zero force whose map has no value at (γ, v) is idle
+//!   (d soc/dt = 0); any other point outside a map's region is infeasible.
+
+mod trace;
+
+pub use trace::{trapz, Trace, TRACE_COLUMNS};
+
+use crate::{Error, Result};
+
+/// Fuel density [kg/l] used to convert kg to litres (gasoline, ADVISOR's value).
+pub const FUEL_DENSITY_KG_PER_L: f64 = 0.749;
+
+/// Below this stage-average wheel speed [m/s] the vehicle is at standstill.
+pub const STANDSTILL_MPS: f64 = 0.05;
+
+/// f_ICE (eq. 6): fuel flow of the powertrain driven by the engine alone.
+pub trait FuelMap: Send + Sync {
+    /// ṁ_f [kg/s] at gear γ, wheel speed v [m/s] and engine force at the wheels
+    /// F_ICE [N]; NaN outside the operating region.
+    fn fuel_kg_s(&self, gear: u32, v_mps: f64, f_ice_n: f64) -> f64;
+    /// [F_ICE,min, F_ICE,max] [N] at (γ, v), or None where the engine cannot run.
+    fn ice_force_limits_n(&self, gear: u32, v_mps: f64) -> Option<(f64, f64)>;
+}
+
+/// f_EM (eq. 6): d soc/dt of the powertrain driven by the EM alone.
+pub trait SocMap: Send + Sync {
+    /// d soc/dt [1/s] at gear γ, v [m/s], EM force at the wheels F_EM [N] and
+    /// soc [1]; NaN outside the operating region.
+    fn soc_dot_per_s(&self, gear: u32, v_mps: f64, f_em_n: f64, soc: f64) -> f64;
+    /// [F_EM,min, F_EM,max] [N] at (γ, v, soc), or None where the EM cannot act.
+    fn em_force_limits_n(&self, gear: u32, v_mps: f64, soc: f64) -> Option<(f64, f64)>;
+}
+
+/// One stage of the time grid T: the trace averaged over [t_s, t_s + dt_s].
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Stage {
+    /// Start of the stage [s].
+    pub t_s: f64,
+    /// Length of the stage [s].
+    pub dt_s: f64,
+    /// Mean wheel speed [m/s].
+    pub v_mps: f64,
+    /// Mean wheel force [N].
+    pub f_w_n: f64,
+    /// The gear engaged for most of the stage (0 = neutral).
+    pub gear: u32,
+}
+
+impl Stage {
+    /// Whether the vehicle stands still in this stage.
+    pub fn standstill(&self) -> bool {
+        self.v_mps < STANDSTILL_MPS
+    }
+}
+
+/// Resamples a trace onto the DP time grid: stages of `dt_s` from the first
+/// sample (the last one may be shorter), each with the time-mean of the
+/// piecewise-linear v_w and F_w and the gear held (zero-order) longest.
+pub fn stages_from_trace(trace: &Trace, dt_s: f64) -> Result<Vec<Stage>> {
+    trace.validate()?;
+    if !(dt_s.is_finite() && dt_s > 0.0) {
+        return Err(Error::config(
+            "study",
+            "optimize.dt_s",
+            format!("must be > 0 (got {dt_s})"),
+        ));
+    }
+    let t0 = trace.time_s[0];
+    let t_end = trace.time_s[trace.len() - 1];
+    let n = ((t_end - t0) / dt_s - 1e-9).ceil().max(1.0) as usize;
+    let mut out = Vec::with_capacity(n);
+    for k in 0..n {
+        let a = t0 + k as f64 * dt_s;
+        let b = (a + dt_s).min(t_end);
+        if b - a <= 1e-12 {
+            break;
+        }
+        let v = mean_linear(&trace.time_s, &trace.v_w_mps, a, b);
+        let f = mean_linear(&trace.time_s, &trace.f_w_n, a, b);
+        let gear = dominant_gear(&trace.time_s, &trace.gear, a, b);
+        out.push(Stage {
+            t_s: a,
+            dt_s: b - a,
+            v_mps: v,
+            f_w_n: f,
+            gear,
+        });
+    }
+    Ok(out)
+}
+
+/// Value of the piecewise-linear interpolant of (t, y) at x (held outside).
+fn interp(t: &[f64], y: &[f64], x: f64) -> f64 {
+    let n = t.len();
+    if x <= t[0] {
+        return y[0];
+    }
+    if x >= t[n - 1] {
+        return y[n - 1];
+    }
+    let i = t.partition_point(|&ti| ti <= x) - 1;
+    let w = (x - t[i]) / (t[i + 1] - t[i]);
+    y[i] + w * (y[i + 1] - y[i])
+}
+
+/// Time-mean of the piecewise-linear interpolant of (t, y) over [a, b] (exact).
+fn mean_linear(t: &[f64], y: &[f64], a: f64, b: f64) -> f64 {
+    let mut xs = vec![a];
+    let lo = t.partition_point(|&ti| ti <= a);
+    let hi = t.partition_point(|&ti| ti < b);
+    xs.extend_from_slice(&t[lo..hi]);
+    xs.push(b);
+    let mut s = 0.0;
+    for w in xs.windows(2) {
+        s += 0.5 * (interp(t, y, w[0]) + interp(t, y, w[1])) * (w[1] - w[0]);
+    }
+    s / (b - a)
+}
+
+/// The gear held longest over [a, b] with the trace's gear as zero-order hold;
+/// a non-zero gear wins over neutral whenever one is engaged at all, because a
+/// stage that moves with traction needs a connected driveline.
+fn dominant_gear(t: &[f64], g: &[u32], a: f64, b: f64) -> u32 {
+    let mut time_in: Vec<(u32, f64)> = Vec::new();
+    let i0 = t.partition_point(|&ti| ti <= a).saturating_sub(1);
+    let mut i = i0;
+    while i < t.len() {
+        let s = t[i].max(a);
+        let e = if i + 1 < t.len() { t[i + 1].min(b) } else { b };
+        if e > s {
+            match time_in.iter_mut().find(|x| x.0 == g[i]) {
+                Some(x) => x.1 += e - s,
+                None => time_in.push((g[i], e - s)),
+            }
+        }
+        if i + 1 >= t.len() || t[i + 1] >= b {
+            break;
+        }
+        i += 1;
+    }
+    let best = |only_engaged: bool| {
+        time_in
+            .iter()
+            .filter(|x| !only_engaged || x.0 != 0)
+            .fold(None::<(u32, f64)>, |acc, &x| match acc {
+                Some(a) if a.1 >= x.1 => Some(a),
+                _ => Some(x),
+            })
+            .map(|x| x.0)
+    };
+    best(true).or(best(false)).unwrap_or(g[i0])
+}
+
+/// How the wheel force of one stage is split (paper eq. 4).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Split {
+    /// Engine force at the wheels [N] (0 = off).
+    pub f_ice_n: f64,
+    /// EM force at the wheels [N] (negative = regenerating).
+    pub f_em_n: f64,
+    /// Friction-brake force [N] (≤ 0).
+    pub f_brk_n: f64,
+}
+
+/// The split for a chosen EM force: the engine supplies what the EM does not,
+/// the brakes take any surplus (F_brk ≤ 0).
+pub fn split_for_em(stage: &Stage, f_em_n: f64) -> Split {
+    if stage.standstill() {
+        return Split {
+            f_ice_n: 0.0,
+            f_em_n: 0.0,
+            f_brk_n: stage.f_w_n.min(0.0),
+        };
+    }
+    let f_ice = (stage.f_w_n - f_em_n).max(0.0);
+    Split {
+        f_ice_n: f_ice,
+        f_em_n,
+        f_brk_n: stage.f_w_n - f_em_n - f_ice,
+    }
+}
+
+/// Fuel flow [kg/s] of the engine at a split: 0 when off, NaN when the point
+/// is outside f_ICE.
+pub fn fuel_flow_kg_s(fuel: &dyn FuelMap, stage: &Stage, f_ice_n: f64) -> f64 {
+    if f_ice_n <= 0.0 || stage.standstill() {
+        0.0
+    } else {
+        fuel.fuel_kg_s(stage.gear, stage.v_mps, f_ice_n)
+    }
+}
+
+/// d soc/dt [1/s] at a split and soc, with the idle and standstill rules of the
+/// module docs; NaN when the point is outside f_EM.
+pub fn soc_rate_per_s(em: &dyn SocMap, stage: &Stage, f_em_n: f64, soc: f64) -> f64 {
+    if stage.standstill() || stage.gear == 0 {
+        if stage.gear == 0 {
+            return 0.0;
+        }
+        let r = em.soc_dot_per_s(stage.gear, stage.v_mps, 0.0, soc);
+        return if r.is_finite() { r } else { 0.0 };
+    }
+    let r = em.soc_dot_per_s(stage.gear, stage.v_mps, f_em_n, soc);
+    if !r.is_finite() && f_em_n == 0.0 {
+        0.0
+    } else {
+        r
+    }
+}
+
+/// Error for a stage the powertrain cannot drive; names the time step and the constraint.
+fn infeasible(k: usize, s: &Stage, constraint: &str, detail: String) -> Error {
+    Error::Infeasible {
+        step: k,
+        time_s: s.t_s,
+        constraint: constraint.to_string(),
+        message: format!(
+            "v_w = {:.3} m/s, F_w = {:.1} N, gear {}: {detail}",
+            s.v_mps, s.f_w_n, s.gear
+        ),
+    }
+}
+
+/// Number of soc samples used to take the envelope of the EM limits over the soc window.
+const ENVELOPE_SOC_SAMPLES: usize = 5;
+
+/// The EM force range over a soc window: the widest limits found at
+/// [`ENVELOPE_SOC_SAMPLES`] soc values (individual (soc, F_EM) points outside
+/// f_EM are then infeasible one by one).
+fn em_envelope(em: &dyn SocMap, s: &Stage, soc_min: f64, soc_max: f64) -> Option<(f64, f64)> {
+    let mut env: Option<(f64, f64)> = None;
+    for i in 0..ENVELOPE_SOC_SAMPLES {
+        let soc = soc_min + (soc_max - soc_min) * i as f64 / (ENVELOPE_SOC_SAMPLES - 1) as f64;
+        if let Some((lo, hi)) = em.em_force_limits_n(s.gear, s.v_mps, soc) {
+            if lo.is_finite() && hi.is_finite() && lo <= hi {
+                env = Some(match env {
+                    Some((a, b)) => (a.min(lo), b.max(hi)),
+                    None => (lo, hi),
+                });
+            }
+        }
+    }
+    env
+}
+
+/// The parallel HEV as a DP problem (paper eq. 19): per stage a set of EM
+/// forces (the set U), the fuel each one costs and the soc dynamics.
+///
+/// Invariants: `offsets.len() == stages.len() + 1`; every stage has at least one
+/// control; `fuel_kg` is finite or +∞ (infeasible), never NaN.
+pub struct ParallelProblem<'a> {
+    /// The time grid T.
+    pub stages: Vec<Stage>,
+    fuel: &'a dyn FuelMap,
+    em: &'a dyn SocMap,
+    controls_n: Vec<f64>,
+    fuel_kg: Vec<f64>,
+    offsets: Vec<usize>,
+    /// The soc window [soc_min, soc_max].
+    pub soc_min: f64,
+    pub soc_max: f64,
+}
+
+impl<'a> ParallelProblem<'a> {
+    /// Builds the control sets: `control_points` EM forces evenly over the
+    /// feasible range of each stage (F_EM = 0 added when inside), where the
+    /// range is the EM envelope over the soc window intersected with what the
+    /// power balance allows (the engine makes up the rest up to F_ICE,max).
+    /// A stage that no split can drive is an error naming it.
+    pub fn new(
+        stages: Vec<Stage>,
+        fuel: &'a dyn FuelMap,
+        em: &'a dyn SocMap,
+        control_points: usize,
+        soc_min: f64,
+        soc_max: f64,
+    ) -> Result<Self> {
+        if control_points < 2 {
+            return Err(Error::config(
+                "study",
+                "optimize.control_points",
+                "needs at least 2 points",
+            ));
+        }
+        if !(soc_min < soc_max) {
+            return Err(Error::config(
+                "study",
+                "optimize.soc_min",
+                format!("the soc window [{soc_min}, {soc_max}] is empty"),
+            ));
+        }
+        let mut controls_n = Vec::with_capacity(stages.len() * (control_points + 1));
+        let mut fuel_kg = Vec::with_capacity(controls_n.capacity());
+        let mut offsets = Vec::with_capacity(stages.len() + 1);
+        offsets.push(0);
+        for (k, s) in stages.iter().enumerate() {
+            let (lo, hi) = Self::em_range(k, s, fuel, em, soc_min, soc_max)?;
+            let start = controls_n.len();
+            if hi - lo <= 1e-9 * hi.abs().max(1.0) {
+                controls_n.push(lo);
+            } else {
+                for i in 0..control_points {
+                    controls_n.push(lo + (hi - lo) * i as f64 / (control_points - 1) as f64);
+                }
+                let step = (hi - lo) / (control_points - 1) as f64;
+                if lo < 0.0 && hi > 0.0 && controls_n[start..].iter().all(|u| u.abs() > 1e-6 * step) {
+                    let at = start + controls_n[start..].partition_point(|&u| u < 0.0);
+                    controls_n.insert(at, 0.0);
+                }
+            }
+            let mut any = false;
+            for &u in &controls_n[start..] {
+                let sp = split_for_em(s, u);
+                let m = fuel_flow_kg_s(fuel, s, sp.f_ice_n);
+                let c = if m.is_finite() {
+                    m.max(0.0) * s.dt_s
+                } else {
+                    f64::INFINITY
+                };
+                any |= c.is_finite();
+                fuel_kg.push(c);
+            }
+            if !any {
+                return Err(infeasible(
+                    k,
+                    s,
+                    "F_ICE in [F_ICE,min, F_ICE,max] (19a)",
+                    "no EM force in the feasible range leaves the engine a force inside f_ICE".to_string(),
+                ));
+            }
+            offsets.push(controls_n.len());
+        }
+        Ok(ParallelProblem {
+            stages,
+            fuel,
+            em,
+            controls_n,
+            fuel_kg,
+            offsets,
+            soc_min,
+            soc_max,
+        })
+    }
+
+    fn em_range(
+        k: usize,
+        s: &Stage,
+        fuel: &dyn FuelMap,
+        em: &dyn SocMap,
+        soc_min: f64,
+        soc_max: f64,
+    ) -> Result<(f64, f64)> {
+        if s.standstill() {
+            return Ok((0.0, 0.0));
+        }
+        if s.gear == 0 {
+            if s.f_w_n > 1e-6 {
+                return Err(infeasible(
+                    k,
+                    s,
+                    "power balance (4)",
+                    "traction is demanded with no gear engaged".to_string(),
+                ));
+            }
+            return Ok((0.0, 0.0));
+        }
+        let env = em_envelope(em, s, soc_min, soc_max);
+        if s.f_w_n <= 0.0 {
+            // Braking: regenerate up to the EM's limit, brakes do the rest.
+            return Ok(match env {
+                Some((lo, hi)) if lo < 0.0 => (lo.max(s.f_w_n), hi.min(0.0).max(lo.max(s.f_w_n))),
+                _ => (0.0, 0.0),
+            });
+        }
+        let ice_max = fuel
+            .ice_force_limits_n(s.gear, s.v_mps)
+            .map(|(_, hi)| hi)
+            .filter(|h| h.is_finite() && *h > 0.0)
+            .unwrap_or(0.0);
+        let (em_lo, em_hi) = env.unwrap_or((0.0, 0.0));
+        let lo = em_lo.max(s.f_w_n - ice_max);
+        let hi = em_hi.min(s.f_w_n);
+        if lo > hi + 1e-9 * s.f_w_n.abs().max(1.0) {
+            return Err(infeasible(
+                k,
+                s,
+                "F_ICE + F_EM ≥ F_w with (19a), (19b)",
+                format!(
+                    "the engine gives at most {ice_max:.1} N and the EM at most {em_hi:.1} N: the cycle cannot be driven here"
+                ),
+            ));
+        }
+        Ok((lo, hi.max(lo)))
+    }
+
+    /// Number of stages.
+    pub fn len(&self) -> usize {
+        self.stages.len()
+    }
+
+    /// Whether there are no stages.
+    pub fn is_empty(&self) -> bool {
+        self.stages.is_empty()
+    }
+
+    /// The EM forces [N] of stage k (the set U at t_k), ascending.
+    pub fn controls_n(&self, k: usize) -> &[f64] {
+        &self.controls_n[self.offsets[k]..self.offsets[k + 1]]
+    }
+
+    /// Fuel [kg] over stage k for each control (+∞ = infeasible).
+    pub fn fuel_kg(&self, k: usize) -> &[f64] {
+        &self.fuel_kg[self.offsets[k]..self.offsets[k + 1]]
+    }
+
+    /// Largest number of controls of any stage.
+    pub fn max_controls(&self) -> usize {
+        self.offsets.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(0)
+    }
+
+    /// soc at the end of stage k from `soc` with EM force `f_em_n` (explicit
+    /// Euler over the stage, as the DP uses it); NaN when infeasible.
+    pub fn soc_next(&self, k: usize, soc: f64, f_em_n: f64) -> f64 {
+        let s = &self.stages[k];
+        soc + s.dt_s * soc_rate_per_s(self.em, s, f_em_n, soc)
+    }
+
+    /// The fuel map.
+    pub fn fuel_map(&self) -> &dyn FuelMap {
+        self.fuel
+    }
+
+    /// The EM map.
+    pub fn em_map(&self) -> &dyn SocMap {
+        self.em
+    }
+
+    /// Runs a policy (one EM force per stage) forward from `soc0` on the
+    /// quasi-static model and records everything; errors on an infeasible step.
+    pub fn simulate(&self, soc0: f64, f_em_n: &[f64]) -> Result<Run> {
+        simulate_parallel(&self.stages, self.fuel, self.em, soc0, f_em_n)
+    }
+}
+
+/// A run of the quasi-static model over the stages (the optimal one, a replay, or the conventional car).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Run {
+    /// Stage start times [s]; one more entry than stages (the end time) for `soc`.
+    pub time_s: Vec<f64>,
+    /// soc at each stage boundary (len = stages + 1); empty for a conventional car.
+    pub soc: Vec<f64>,
+    /// Per stage: the split.
+    pub split: Vec<Split>,
+    /// Per stage: fuel flow [kg/s].
+    pub fuel_kg_s: Vec<f64>,
+    /// Total fuel [kg].
+    pub fuel_kg: f64,
+    /// Distance [m] (Σ v·dt over the stages).
+    pub distance_m: f64,
+}
+
+impl Run {
+    /// Fuel consumption in l/100 km.
+    pub fn l_per_100km(&self) -> f64 {
+        l_per_100km(self.fuel_kg, self.distance_m)
+    }
+
+    /// Final soc (NaN for a conventional car).
+    pub fn soc_final(&self) -> f64 {
+        self.soc.last().copied().unwrap_or(f64::NAN)
+    }
+}
+
+/// Litres per 100 km from kg of fuel and metres driven (0 when nothing was driven).
+pub fn l_per_100km(fuel_kg: f64, distance_m: f64) -> f64 {
+    if distance_m <= 0.0 {
+        0.0
+    } else {
+        fuel_kg / FUEL_DENSITY_KG_PER_L / (distance_m / 100_000.0)
+    }
+}
+
+/// Forward run of the parallel HEV with a given EM force per stage.
+pub fn simulate_parallel(
+    stages: &[Stage],
+    fuel: &dyn FuelMap,
+    em: &dyn SocMap,
+    soc0: f64,
+    f_em_n: &[f64],
+) -> Result<Run> {
+    if f_em_n.len() != stages.len() {
+        return Err(Error::Other(format!(
+            "policy has {} EM forces for {} stages",
+            f_em_n.len(),
+            stages.len()
+        )));
+    }
+    let mut run = Run {
+        time_s: Vec::with_capacity(stages.len() + 1),
+        soc: Vec::with_capacity(stages.len() + 1),
+        split: Vec::with_capacity(stages.len()),
+        fuel_kg_s: Vec::with_capacity(stages.len()),
+        fuel_kg: 0.0,
+        distance_m: 0.0,
+    };
+    let mut soc = soc0;
+    for (k, (s, &u)) in stages.iter().zip(f_em_n).enumerate() {
+        run.time_s.push(s.t_s);
+        run.soc.push(soc);
+        let sp = split_for_em(s, u);
+        let m = fuel_flow_kg_s(fuel, s, sp.f_ice_n);
+        if !m.is_finite() {
+            return Err(infeasible(
+                k,
+                s,
+                "F_ICE in [F_ICE,min, F_ICE,max] (19a)",
+                format!("the engine force {:.1} N is outside f_ICE", sp.f_ice_n),
+            ));
+        }
+        let r = soc_rate_per_s(em, s, sp.f_em_n, soc);
+        if !r.is_finite() {
+            return Err(infeasible(
+                k,
+                s,
+                "F_EM in [F_EM,min, F_EM,max] (19b)",
+                format!("the EM force {:.1} N at soc {soc:.4} is outside f_EM", sp.f_em_n),
+            ));
+        }
+        run.split.push(sp);
+        run.fuel_kg_s.push(m);
+        run.fuel_kg += m * s.dt_s;
+        run.distance_m += s.v_mps * s.dt_s;
+        soc += r * s.dt_s;
+    }
+    if let Some(s) = stages.last() {
+        run.time_s.push(s.t_s + s.dt_s);
+    }
+    run.soc.push(soc);
+    Ok(run)
+}
+
+/// The conventional car on the same footing (f_ICE replayed on its own trace):
+/// the engine supplies all of F_w > 0, brakes take F_w ≤ 0 (engine off, no
+/// fuel). A wheel force just above F_ICE,max, within `clamp_tol` (relative),
+/// is clamped to the limit, since the trace came from the same car and the
+/// excess is grid resolution; more than that is an error naming the step.
+/// Returns the run and the number of clamped stages.
+pub fn simulate_conventional(stages: &[Stage], fuel: &dyn FuelMap, clamp_tol: f64) -> Result<(Run, usize)> {
+    let mut run = Run {
+        time_s: Vec::with_capacity(stages.len() + 1),
+        soc: Vec::new(),
+        split: Vec::with_capacity(stages.len()),
+        fuel_kg_s: Vec::with_capacity(stages.len()),
+        fuel_kg: 0.0,
+        distance_m: 0.0,
+    };
+    let mut clamped = 0;
+    for (k, s) in stages.iter().enumerate() {
+        run.time_s.push(s.t_s);
+        let mut sp = split_for_em(s, 0.0);
+        if sp.f_ice_n > 0.0 && s.gear == 0 {
+            return Err(infeasible(
+                k,
+                s,
+                "power balance (4)",
+                "traction is demanded with no gear engaged".to_string(),
+            ));
+        }
+        let mut m = fuel_flow_kg_s(fuel, s, sp.f_ice_n);
+        if !m.is_finite() && sp.f_ice_n > 0.0 {
+            if let Some((lo, hi)) = fuel.ice_force_limits_n(s.gear, s.v_mps) {
+                let f = sp.f_ice_n.clamp(lo.max(0.0), hi);
+                if (f - sp.f_ice_n).abs() <= clamp_tol * hi.abs().max(1.0) {
+                    m = fuel_flow_kg_s(fuel, s, f);
+                    sp.f_ice_n = f;
+                    clamped += 1;
+                }
+            }
+        }
+        if !m.is_finite() {
+            let lim = fuel
+                .ice_force_limits_n(s.gear, s.v_mps)
+                .map_or("none".to_string(), |(lo, hi)| format!("[{lo:.1}, {hi:.1}] N"));
+            return Err(infeasible(
+                k,
+                s,
+                "F_ICE in [F_ICE,min, F_ICE,max] (19a)",
+                format!("f_ICE has no value for F_ICE = {:.1} N (limits {lim})", sp.f_ice_n),
+            ));
+        }
+        run.split.push(sp);
+        run.fuel_kg_s.push(m);
+        run.fuel_kg += m * s.dt_s;
+        run.distance_m += s.v_mps * s.dt_s;
+    }
+    if let Some(s) = stages.last() {
+        run.time_s.push(s.t_s + s.dt_s);
+    }
+    Ok((run, clamped))
+}
+
+/// Analytic maps with known optima, for tests and examples.
+pub mod analytic {
+    use super::{FuelMap, SocMap};
+
+    /// ṁ_f = idle + a·P + b·P² with P = F_ICE·v [W] for 0 < F_ICE ≤ f_max_n
+    /// (idle = 0 makes it convex and zero at zero power); NaN elsewhere.
+    #[derive(Debug, Clone, Copy)]
+    pub struct QuadraticFuel {
+        pub a_kg_per_j: f64,
+        pub b_kg_s_per_w2: f64,
+        pub f_max_n: f64,
+        pub idle_kg_s: f64,
+    }
+
+    impl FuelMap for QuadraticFuel {
+        fn fuel_kg_s(&self, gear: u32, v_mps: f64, f_ice_n: f64) -> f64 {
+            if gear == 0 || !(-1e-9..=self.f_max_n * (1.0 + 1e-12)).contains(&f_ice_n) {
+                return f64::NAN;
+            }
+            let p = f_ice_n * v_mps;
+            self.idle_kg_s + self.a_kg_per_j * p + self.b_kg_s_per_w2 * p * p
+        }
+        fn ice_force_limits_n(&self, gear: u32, _v_mps: f64) -> Option<(f64, f64)> {
+            (gear > 0).then_some((0.0, self.f_max_n))
+        }
+    }
+
+    /// A lossless battery: d soc/dt = −F_EM·v / E for |F_EM| ≤ f_max_n; NaN elsewhere.
+    #[derive(Debug, Clone, Copy)]
+    pub struct LosslessBattery {
+        pub energy_j: f64,
+        pub f_max_n: f64,
+    }
+
+    impl SocMap for LosslessBattery {
+        fn soc_dot_per_s(&self, gear: u32, v_mps: f64, f_em_n: f64, _soc: f64) -> f64 {
+            if gear == 0 || f_em_n.abs() > self.f_max_n * (1.0 + 1e-12) {
+                return f64::NAN;
+            }
+            -f_em_n * v_mps / self.energy_j
+        }
+        fn em_force_limits_n(&self, gear: u32, _v_mps: f64, _soc: f64) -> Option<(f64, f64)> {
+            (gear > 0).then_some((-self.f_max_n, self.f_max_n))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::analytic::*;
+    use super::*;
+
+    fn trace(v: &[f64], f: &[f64]) -> Trace {
+        Trace {
+            name: "t".into(),
+            time_s: (0..v.len()).map(|i| i as f64).collect(),
+            v_w_mps: v.to_vec(),
+            f_w_n: f.to_vec(),
+            gear: vec![1; v.len()],
+            fuel_kg_s: None,
+            soc: None,
+        }
+    }
+
+    #[test]
+    fn stages_average_the_linear_trace() {
+        let t = trace(&[0.0, 2.0, 4.0, 4.0, 4.0], &[0.0, 100.0, 100.0, -100.0, -100.0]);
+        let s = stages_from_trace(&t, 2.0).unwrap();
+        assert_eq!(s.len(), 2);
+        assert!((s[0].v_mps - 2.0).abs() < 1e-12);
+        assert!((s[0].f_w_n - 75.0).abs() < 1e-12);
+        assert!((s[1].v_mps - 4.0).abs() < 1e-12);
+        assert!((s[1].f_w_n - (-50.0)).abs() < 1e-12);
+        let s = stages_from_trace(&t, 3.0).unwrap();
+        assert_eq!(s.len(), 2);
+        assert!((s[1].dt_s - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn dominant_gear_prefers_engaged() {
+        let t = [0.0, 0.4, 1.0];
+        assert_eq!(dominant_gear(&t, &[0, 2, 2], 0.0, 1.0), 2);
+        assert_eq!(dominant_gear(&t, &[3, 0, 0], 0.0, 1.0), 3);
+        assert_eq!(dominant_gear(&t, &[0, 0, 0], 0.0, 1.0), 0);
+    }
+
+    #[test]
+    fn control_sets_respect_limits_and_balance() {
+        let fuel = QuadraticFuel {
+            a_kg_per_j: 7e-8,
+            b_kg_s_per_w2: 1e-12,
+            f_max_n: 1000.0,
+            idle_kg_s: 0.0,
+        };
+        let em = LosslessBattery {
+            energy_j: 1e6,
+            f_max_n: 400.0,
+        };
+        let st: Vec<Stage> = [1200.0, 200.0, -600.0, -600.0]
+            .iter()
+            .enumerate()
+            .map(|(k, &f)| Stage {
+                t_s: k as f64,
+                dt_s: 1.0,
+                v_mps: 10.0,
+                f_w_n: f,
+                gear: 1,
+            })
+            .collect();
+        let p = ParallelProblem::new(st, &fuel, &em, 11, 0.4, 0.6).unwrap();
+        // Stage 0: F_w = 1200 -> F_EM in [200, 400].
+        let u0 = p.controls_n(0);
+        assert!((u0[0] - 200.0).abs() < 1e-9 && (u0[u0.len() - 1] - 400.0).abs() < 1e-9);
+        // Stage 1: F_w = 200 -> F_EM in [-400, 200] and 0 included.
+        assert!(p.controls_n(1).contains(&0.0));
+        // Braking stage: F_EM in [-400, 0], no fuel.
+        let u2 = p.controls_n(2);
+        assert!((u2[0] + 400.0).abs() < 1e-9 && u2[u2.len() - 1] == 0.0);
+        assert!(p.fuel_kg(2).iter().all(|&c| c == 0.0));
+        // Fuel of pure-ICE in stage 1: P = 2 kW.
+        let i0 = p.controls_n(1).iter().position(|&u| u == 0.0).unwrap();
+        let expect = 7e-8 * 2000.0 + 1e-12 * 4e6;
+        assert!((p.fuel_kg(1)[i0] - expect).abs() < 1e-15);
+        // Soc dynamics: −F v / E.
+        assert!((p.soc_next(1, 0.5, 100.0) - (0.5 - 1e-3)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn undrivable_stage_names_step_and_constraint() {
+        let fuel = QuadraticFuel {
+            a_kg_per_j: 7e-8,
+            b_kg_s_per_w2: 0.0,
+            f_max_n: 1000.0,
+            idle_kg_s: 0.0,
+        };
+        let em = LosslessBattery {
+            energy_j: 1e6,
+            f_max_n: 400.0,
+        };
+        let t = trace(&[10.0, 10.0, 10.0, 10.0], &[100.0, 100.0, 1500.0, 1500.0]);
+        let st = stages_from_trace(&t, 1.0).unwrap();
+        let e = ParallelProblem::new(st.clone(), &fuel, &em, 11, 0.4, 0.6)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("step 2") && e.contains("t = 2") && e.contains("F_w"), "{e}");
+        let e = simulate_conventional(&st, &fuel, 0.01).unwrap_err().to_string();
+        assert!(e.contains("step 2") && e.contains("19a"), "{e}");
+    }
+
+    #[test]
+    fn conventional_and_forward_runs_account_fuel() {
+        let fuel = QuadraticFuel {
+            a_kg_per_j: 7e-8,
+            b_kg_s_per_w2: 0.0,
+            f_max_n: 1000.0,
+            idle_kg_s: 0.0,
+        };
+        let em = LosslessBattery {
+            energy_j: 1e6,
+            f_max_n: 400.0,
+        };
+        let t = trace(&[0.0, 10.0, 10.0, 10.0], &[0.0, 500.0, 500.0, -500.0]);
+        let st = stages_from_trace(&t, 1.0).unwrap();
+        let (c, clamped) = simulate_conventional(&st, &fuel, 0.01).unwrap();
+        assert_eq!(clamped, 0);
+        let e: f64 = st.iter().map(|s| 7e-8 * s.f_w_n.max(0.0) * s.v_mps * s.dt_s).sum();
+        assert!((c.fuel_kg - e).abs() < 1e-15);
+        let zero = vec![0.0; st.len()];
+        let r = simulate_parallel(&st, &fuel, &em, 0.5, &zero).unwrap();
+        assert!((r.fuel_kg - c.fuel_kg).abs() < 1e-15);
+        assert_eq!(r.soc_final(), 0.5);
+        assert!(r.l_per_100km() > 0.0 && c.l_per_100km().is_finite());
+    }
+}
