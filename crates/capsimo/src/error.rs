@@ -66,6 +66,15 @@ pub enum Error {
         index: usize,
         message: String,
     },
+    /// The optimal-control problem cannot be met at a time step: `constraint`
+    /// names the paper's constraint (e.g. `soc(t_f) = soc_f (19e)`).
+    #[error("infeasible at step {step} (t = {time_s} s): constraint {constraint}: {message}")]
+    Infeasible {
+        step: usize,
+        time_s: f64,
+        constraint: String,
+        message: String,
+    },
     /// Anything else, with a message that says what and where.
     #[error("{0}")]
     Other(String),

@@ -13,3 +13,5 @@ pub mod cycle;
 pub mod sim;
 pub mod map;
 pub mod simplify;
+pub mod quasistatic;
+pub mod optimize;
