@@ -21,6 +21,10 @@ enum Command {
     Cycles(cmd::cycles::Args),
     /// Inspect, simulate and export FMI 2.0 co-simulation FMUs.
     Fmu(cmd::fmu::Args),
+    /// Simulate a dynamic model over a drive cycle: trace.csv and summary.json (fuel, speed error, energy balance).
+    Simulate(cmd::simulate::Args),
+    /// Check a model against the paper's requirements 1–6 (which roles are bound, which are missing).
+    CheckModel(cmd::check_model::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -28,6 +32,8 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Cycles(a) => cmd::cycles::run(a),
         Command::Fmu(a) => cmd::fmu::run(a),
+        Command::Simulate(a) => cmd::simulate::run(a),
+        Command::CheckModel(a) => cmd::check_model::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

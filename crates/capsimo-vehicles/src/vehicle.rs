@@ -682,7 +682,9 @@ impl Vehicle {
         } else {
             0.0
         };
-        let power_limited = f_dem > 0.0 && f_pt < f_dem - 0.02 * f_dem.abs() - 20.0 && e > 0.5 / 3.6;
+        // power-limited: the demand exceeds what the powertrain could give in this gear at full
+        // load (not a transient such as a shift's torque interruption)
+        let power_limited = f_dem > f_max_pt + 20.0 && e > 0.5 / 3.6;
         let brake_sat = f_dem < 0.0 && f_w > f_dem + 20.0 && f_brk >= f_brk_max;
 
         // dynamics

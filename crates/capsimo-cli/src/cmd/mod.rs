@@ -2,3 +2,5 @@
 
 pub mod cycles;
 pub mod fmu;
+pub mod simulate;
+pub mod check_model;
