@@ -1,0 +1,407 @@
+//! One chain of map generation: a model instance held in one gear (and soc
+//! level), moved from one stationary grid point to the next without restarting
+//! (paper Section 3.6.1), with soc held by the disturbance ν (Section 3.4), the
+//! wheel force put on its grid value through F_load, and the operating region
+//! found where the vehicle stops meeting its references.
+
+use super::grid::{ChainId, MapGrid, MapKind};
+use super::steady::{SteadyParams, SteadyStateDetector};
+use crate::model::{BoundModel, Role};
+use crate::study::SimplifySettings;
+use crate::{Error, Result};
+use serde::{Deserialize, Serialize};
+
+/// Time constant of the soc correction added to ν = −d soc/dt [s]: it pulls
+/// soc back to its level (and moves it there at the start of a chain).
+const SOC_HOLD_TAU_S: f64 = 1.0;
+/// soc must be this close to its level before a point may count as settled.
+const SOC_HOLD_TOL: f64 = 1e-4;
+/// Force corrections of F_load per point before giving up on landing exactly.
+const MAX_FORCE_CORRECTIONS: usize = 4;
+/// Fraction of the force step within which the measured F_w counts as on the grid.
+const FORCE_LAND_FRACTION: f64 = 0.01;
+/// A point whose F_w is still further than this fraction of the force step
+/// from its grid value after the corrections counts as outside: the force has
+/// saturated (the paper's half-step rule would keep such points, with values
+/// of a neighbouring force, when the grid is coarse).
+const FORCE_ACCEPT_FRACTION: f64 = 0.1;
+/// Likewise for v_w against the speed reference: the model's own driver holds
+/// the speed exactly unless the powertrain saturates, so a larger miss means
+/// the point is outside (stricter than the paper's half step, same reason).
+const SPEED_ACCEPT_FRACTION: f64 = 0.1;
+/// Consecutive unreachable speeds (after a reachable one) that end a chain.
+const UNREACHABLE_SPEEDS_TO_STOP: usize = 2;
+
+/// How long each point is simulated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StopRule {
+    /// Until the steady-state detector fires (or the point cap is hit).
+    Detector,
+    /// Exactly this long, whatever the signals do (the paper's comparison).
+    Fixed { duration_s: f64 },
+}
+
+/// What is already known about a point of the grid before a chain runs (refinement).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Prior {
+    Unknown,
+    Value(f64),
+    Outside,
+}
+
+/// Everything one finished chain produced; the unit of the resume journal.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChainResult {
+    pub chain: ChainId,
+    /// Per speed index, the accepted force index range `[lo, hi]` (None: speed unreachable).
+    pub ranges: Vec<Option<(usize, usize)>>,
+    /// Accepted points: (grid point number, map value); journaled as IEEE bits
+    /// so a resumed run is bit-identical.
+    #[serde(with = "f64_bits")]
+    pub points: Vec<(usize, f64)>,
+    /// Grid point numbers that never settled within the cap (stored as NaN).
+    pub unsettled: Vec<usize>,
+    /// Model time simulated by this chain [s].
+    pub simulated_s: f64,
+    /// Grid points simulated (new points only, tests included).
+    pub simulated_points: usize,
+    /// Region tests: points simulated and found outside (paper: n_γ·n_v of them).
+    pub tests: usize,
+    /// Longest time any accepted point took to settle [s].
+    pub max_settle_s: f64,
+}
+
+enum Settle {
+    /// Detector fired (or fixed time elapsed): values at that instant.
+    Steady { v: f64, f: f64, y: f64, elapsed_s: f64 },
+    /// Cap reached without settling; the last values.
+    Unsettled { v: f64, f: f64 },
+    /// Moved backwards or left the speed reference: outside the region.
+    Outside,
+}
+
+/// Runs chains of one grid on one model instance.
+pub struct ChainRunner<'a> {
+    m: BoundModel,
+    grid: &'a MapGrid,
+    settings: &'a SimplifySettings,
+    stop: StopRule,
+    hold_soc: bool,
+    soc_level: f64,
+    detector: SteadyStateDetector,
+    simulated_s: f64,
+    steps_cap: usize,
+}
+
+impl<'a> ChainRunner<'a> {
+    /// Check that the model has the roles this map needs.
+    pub fn required_roles(kind: MapKind) -> &'static [Role] {
+        match kind {
+            MapKind::Ice => &[
+                Role::GearRequest,
+                Role::IceEnable,
+                Role::BrakeEnable,
+                Role::SpeedRef,
+                Role::WheelLoadForce,
+                Role::Gear,
+                Role::FuelFlow,
+                Role::WheelSpeed,
+                Role::WheelForce,
+            ],
+            MapKind::Em => &[
+                Role::GearRequest,
+                Role::IceEnable,
+                Role::EmEnable,
+                Role::BrakeEnable,
+                Role::SpeedRef,
+                Role::WheelLoadForce,
+                Role::Gear,
+                Role::Soc,
+                Role::SocDot,
+                Role::SocDisturbance,
+                Role::WheelSpeed,
+                Role::WheelForce,
+            ],
+        }
+    }
+
+    pub fn new(m: BoundModel, grid: &'a MapGrid, settings: &'a SimplifySettings, stop: StopRule) -> Result<Self> {
+        m.require(Self::required_roles(grid.kind), &format!("the {} map", grid.kind))?;
+        // Floors of z_max for v_w and F_w at one grid step, so that a point
+        // near 0 m/s or 0 N is judged on changes relative to the grid spacing.
+        let mut params = SteadyParams::from(&settings.steady);
+        params.z_floor = vec![super::steady::DEFAULT_Z_FLOOR, grid.speed_step_mps, grid.force_step_n];
+        let detector = SteadyStateDetector::new(3, settings.comm_step_s, &params)?;
+        let hold_soc = m.has(Role::Soc) && m.has(Role::SocDot) && m.has(Role::SocDisturbance);
+        let steps_cap = (settings.point_time_cap_s / settings.comm_step_s).ceil().max(1.0) as usize;
+        Ok(ChainRunner {
+            m,
+            grid,
+            settings,
+            stop,
+            hold_soc,
+            soc_level: f64::NAN,
+            detector,
+            simulated_s: 0.0,
+            steps_cap,
+        })
+    }
+
+    /// Run one chain from the model's initial state. `prior[p]` (refinement)
+    /// says which points are known already; they are not simulated again.
+    pub fn run(&mut self, chain: ChainId, prior: Option<&[Prior]>) -> Result<ChainResult> {
+        let grid = self.grid;
+        let gear = grid.gears[chain.gear_index];
+        self.simulated_s = 0.0;
+        self.m.reset()?;
+        let m = &mut self.m;
+        m.set(Role::GearRequest, f64::from(gear))?;
+        match grid.kind {
+            MapKind::Ice => {
+                m.set(Role::IceEnable, 1.0)?;
+                m.set_if_bound(Role::EmEnable, 0.0)?;
+                m.set(Role::BrakeEnable, 1.0)?;
+            }
+            MapKind::Em => {
+                m.set(Role::IceEnable, 0.0)?;
+                m.set(Role::EmEnable, 1.0)?;
+                m.set(Role::BrakeEnable, 1.0)?;
+            }
+        }
+        m.set(Role::SpeedRef, 0.0)?;
+        m.set(Role::WheelLoadForce, 0.0)?;
+        m.set_if_bound(Role::SlopeRef, 0.0)?;
+        self.soc_level = match grid.kind {
+            MapKind::Em => grid.socs[chain.soc_index],
+            MapKind::Ice if self.hold_soc => self.m.get(Role::Soc)?,
+            MapKind::Ice => f64::NAN,
+        };
+        let mut out = ChainResult {
+            chain,
+            ranges: vec![None; grid.speed_count],
+            points: Vec::new(),
+            unsettled: Vec::new(),
+            simulated_s: 0.0,
+            simulated_points: 0,
+            tests: 0,
+            max_settle_s: 0.0,
+        };
+        let can_save = self.m.can_save_state();
+        let mut reached_any = false;
+        let mut unreachable_run = 0;
+        for vi in 0..grid.speed_count {
+            let v_ref = grid.speed(vi);
+            let column_known_outside = prior.is_some_and(|p| {
+                (0..grid.force_count())
+                    .all(|fi| p[grid.index(chain.gear_index, vi, fi, chain.soc_index)] == Prior::Outside)
+            });
+            if column_known_outside {
+                continue;
+            }
+            // The anchor: the settled zero-load point of this speed, where the road load is measured.
+            let anchor = self.settle(v_ref, 0.0, false)?;
+            let (f_road, ok) = match anchor {
+                Settle::Steady { v, f, .. } => (f, (v - v_ref).abs() <= 0.5 * grid.speed_step_mps),
+                _ => (f64::NAN, false),
+            };
+            let ok = ok && self.m.get(Role::Gear)?.round() == f64::from(gear);
+            if !ok {
+                unreachable_run += 1;
+                if reached_any && unreachable_run >= UNREACHABLE_SPEEDS_TO_STOP {
+                    break;
+                }
+                continue;
+            }
+            reached_any = true;
+            unreachable_run = 0;
+            let saved = if can_save { Some(self.m.save_state()?) } else { None };
+            let zf = grid.zero_force();
+            let hi = self.run_points(chain, vi, f_road, (zf..grid.force_count()).collect(), prior, &mut out)?;
+            match &saved {
+                Some(s) => self.m.restore_state(s)?,
+                // Without snapshots, go back to the zero-load point by simulating.
+                None => {
+                    self.settle(v_ref, 0.0, false)?;
+                }
+            }
+            let lo = self.run_points(chain, vi, f_road, (0..zf).rev().collect(), prior, &mut out)?;
+            match &saved {
+                Some(s) => self.m.restore_state(s)?,
+                None => {
+                    self.settle(v_ref, 0.0, false)?;
+                }
+            }
+            out.ranges[vi] = match (lo, hi) {
+                (Some(lo), Some(hi)) => Some((lo, hi)),
+                (None, Some(hi)) => Some((zf, hi)),
+                (Some(lo), None) => Some((lo, lo)),
+                (None, None) => None,
+            };
+        }
+        out.simulated_s = self.simulated_s;
+        Ok(out)
+    }
+
+    /// Visit `forces` (force indices, in order) at speed `vi`; returns the last
+    /// force index accepted before the region ended.
+    fn run_points(
+        &mut self,
+        chain: ChainId,
+        vi: usize,
+        f_road: f64,
+        forces: Vec<usize>,
+        prior: Option<&[Prior]>,
+        out: &mut ChainResult,
+    ) -> Result<Option<usize>> {
+        let grid = self.grid;
+        let v_ref = grid.speed(vi);
+        let land_tol = FORCE_LAND_FRACTION * grid.force_step_n;
+        let mut road_est = f_road;
+        let mut last = None;
+        for fi in forces {
+            let p = grid.index(chain.gear_index, vi, fi, chain.soc_index);
+            match prior.map(|pr| pr[p]).unwrap_or(Prior::Unknown) {
+                Prior::Value(x) => {
+                    out.points.push((p, x));
+                    last = Some(fi);
+                    continue;
+                }
+                Prior::Outside => break,
+                Prior::Unknown => {}
+            }
+            let f_grid = grid.force(fi);
+            let mut f_load = f_grid - road_est;
+            out.simulated_points += 1;
+            let mut accepted = None;
+            let mut unsettled = false;
+            let mut settle_s = 0.0;
+            for _ in 0..MAX_FORCE_CORRECTIONS {
+                match self.settle(v_ref, f_load, true)? {
+                    Settle::Outside => break,
+                    Settle::Unsettled { v, f } => {
+                        unsettled = (v - v_ref).abs() <= SPEED_ACCEPT_FRACTION * grid.speed_step_mps
+                            && (f - f_grid).abs() <= FORCE_ACCEPT_FRACTION * grid.force_step_n;
+                        break;
+                    }
+                    Settle::Steady { v, f, y, elapsed_s } => {
+                        settle_s = f64::max(settle_s, elapsed_s);
+                        if (v - v_ref).abs() > SPEED_ACCEPT_FRACTION * grid.speed_step_mps {
+                            break;
+                        }
+                        road_est = f - f_load;
+                        let err = f_grid - f;
+                        accepted = Some((y, err));
+                        if err.abs() <= land_tol {
+                            break;
+                        }
+                        f_load += err;
+                    }
+                }
+            }
+            match accepted {
+                Some((y, err)) if err.abs() <= FORCE_ACCEPT_FRACTION * grid.force_step_n => {
+                    out.points.push((p, y));
+                    out.max_settle_s = out.max_settle_s.max(settle_s);
+                    last = Some(fi);
+                }
+                // Within the references but never steady: reported and left NaN;
+                // the chain goes on, but the limits end at the last accepted point.
+                _ if unsettled => out.unsettled.push(p),
+                _ => {
+                    out.tests += 1;
+                    break;
+                }
+            }
+        }
+        Ok(last)
+    }
+
+    /// Hold the inputs until the point is steady, the cap is hit, or the vehicle leaves the region.
+    fn settle(&mut self, v_ref: f64, f_load: f64, is_point: bool) -> Result<Settle> {
+        let dt = self.settings.comm_step_s;
+        let grid = self.grid;
+        let m = &mut self.m;
+        m.set(Role::SpeedRef, v_ref)?;
+        m.set(Role::WheelLoadForce, f_load)?;
+        let brakes = match grid.kind {
+            MapKind::Ice => 1.0,
+            MapKind::Em => f64::from(u8::from(f_load >= 0.0)),
+        };
+        m.set(Role::BrakeEnable, brakes)?;
+        self.detector.reset();
+        let abort_mps = 2.0 * grid.speed_step_mps;
+        let fixed_steps = match self.stop {
+            StopRule::Fixed { duration_s } => Some(((duration_s / dt).round() as usize).max(1)),
+            StopRule::Detector => None,
+        };
+        let cap = fixed_steps.unwrap_or(self.steps_cap);
+        let (mut v, mut f) = (f64::NAN, f64::NAN);
+        for k in 1..=cap {
+            let mut soc_ok = true;
+            if self.hold_soc && self.soc_level.is_finite() {
+                let soc = m.get(Role::Soc)?;
+                let soc_dot = m.get(Role::SocDot)?;
+                // eq. 11 plus a proportional pull toward the level
+                m.set(Role::SocDisturbance, -soc_dot + (self.soc_level - soc) / SOC_HOLD_TAU_S)?;
+                soc_ok = (soc - self.soc_level).abs() <= SOC_HOLD_TOL;
+            }
+            m.step(dt)?;
+            self.simulated_s += dt;
+            v = m.get(Role::WheelSpeed)?;
+            f = m.get(Role::WheelForce)?;
+            let y = match grid.kind {
+                MapKind::Ice => m.get(Role::FuelFlow)?,
+                MapKind::Em => m.get(Role::SocDot)?,
+            };
+            // Moving backwards (paper 3.6.1, case 1); a little slack at standstill.
+            if v < -(0.5 * grid.speed_step_mps).min(0.1) || (v_ref > 0.0 && v < 0.0) {
+                return Ok(Settle::Outside);
+            }
+            if is_point && (v - v_ref).abs() > abort_mps {
+                return Ok(Settle::Outside);
+            }
+            let z = [y, v, f];
+            let fired = self.detector.push(&z);
+            let done = match fixed_steps {
+                Some(n) => k >= n,
+                None => fired && soc_ok,
+            };
+            if done {
+                return Ok(Settle::Steady {
+                    v,
+                    f,
+                    y,
+                    elapsed_s: k as f64 * dt,
+                });
+            }
+        }
+        Ok(Settle::Unsettled { v, f })
+    }
+}
+
+/// Wrap an error from inside a chain with where it happened.
+pub(crate) fn chain_error(grid: &MapGrid, chain: ChainId, e: Error) -> Error {
+    let soc = grid
+        .socs
+        .get(chain.soc_index)
+        .map(|s| format!(", soc {s}"))
+        .unwrap_or_default();
+    Error::Other(format!(
+        "{} map, chain gear {}{soc}: {e}",
+        grid.kind, grid.gears[chain.gear_index]
+    ))
+}
+
+mod f64_bits {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[(usize, f64)], s: S) -> Result<S::Ok, S::Error> {
+        let bits: Vec<(usize, u64)> = v.iter().map(|(p, x)| (*p, x.to_bits())).collect();
+        bits.serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<(usize, f64)>, D::Error> {
+        let bits = Vec::<(usize, u64)>::deserialize(d)?;
+        Ok(bits.into_iter().map(|(p, b)| (p, f64::from_bits(b))).collect())
+    }
+}

@@ -1,0 +1,366 @@
+//! A small analytic parallel-HEV model that implements [`DynamicModel`] only
+//! through the boundary, so the map generator can be tested against known
+//! steady-state answers (fuel law, soc_dot law, force limits) without a real
+//! vehicle model. Not part of the product: used by tests and benches.
+
+use crate::model::{
+    Causality, DynamicModel, InterfaceSpec, ModelError, ModelFactory, ModelIdentity, ModelResult, Role, SavedState,
+    SignalInfo,
+};
+
+/// Parameters of the toy model. Forces in N at the wheels, speeds in m/s.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ToyParams {
+    pub mass_kg: f64,
+    /// Road load F_road(v) = c0·tanh(v / 0.1 m/s) + c2·v·|v| [N].
+    pub c0_n: f64,
+    pub c2_n_s2_m2: f64,
+    /// Total ratio engine/wheel speed per gear: ω = v·ratio / r_w.
+    pub ratios: Vec<f64>,
+    pub wheel_radius_m: f64,
+    /// Engine: max torque [N·m], max speed [rad/s], idle speed [rad/s].
+    pub ice_torque_max_nm: f64,
+    pub ice_speed_max_rad_s: f64,
+    pub ice_idle_rad_s: f64,
+    /// Fuel law ṁ = a0·ω + a1·P + a2·P² for P = F·v ≥ 0, a0·ω otherwise [kg/s].
+    pub fuel_a0: f64,
+    pub fuel_a1: f64,
+    pub fuel_a2: f64,
+    /// Electric machine: torque limit [N·m] (both directions), power limit [W].
+    pub em_torque_max_nm: f64,
+    pub em_power_max_w: f64,
+    /// Battery: soc_dot = −(P + k·(1 + (0.6 − soc))·P²) / E, E in J.
+    pub battery_energy_j: f64,
+    pub battery_loss_per_w: f64,
+    /// Friction brake limit [N] (positive number).
+    pub brake_max_n: f64,
+    /// Driver PI gains (per unit mass) and actuator lag [s].
+    pub kp_per_s: f64,
+    pub ki_per_s2: f64,
+    pub actuator_lag_s: f64,
+    /// Internal Euler step [s].
+    pub inner_step_s: f64,
+    pub soc_initial: f64,
+    /// Make fuel_flow NaN from this model time on (to test error handling).
+    pub nan_after_s: Option<f64>,
+    /// Fingerprint salt so tests can make distinct identities.
+    pub salt: u64,
+}
+
+impl Default for ToyParams {
+    fn default() -> Self {
+        ToyParams {
+            mass_kg: 1500.0,
+            c0_n: 150.0,
+            c2_n_s2_m2: 0.4,
+            ratios: vec![13.0, 8.0, 5.5, 4.2, 3.3],
+            wheel_radius_m: 0.3,
+            ice_torque_max_nm: 150.0,
+            ice_speed_max_rad_s: 600.0,
+            ice_idle_rad_s: 80.0,
+            fuel_a0: 2.0e-6,
+            fuel_a1: 6.0e-8,
+            fuel_a2: 3.0e-13,
+            em_torque_max_nm: 100.0,
+            em_power_max_w: 20_000.0,
+            battery_energy_j: 3.6e6 * 1.5,
+            battery_loss_per_w: 4.0e-6,
+            brake_max_n: 12_000.0,
+            kp_per_s: 2.0,
+            ki_per_s2: 1.0,
+            actuator_lag_s: 0.2,
+            inner_step_s: 0.01,
+            soc_initial: 0.5,
+            nan_after_s: None,
+            salt: 0,
+        }
+    }
+}
+
+impl ToyParams {
+    /// Road load at speed v [N].
+    pub fn road_n(&self, v: f64) -> f64 {
+        self.c0_n * (v / 0.1).tanh() + self.c2_n_s2_m2 * v * v.abs()
+    }
+    /// Engine speed in gear `g` (1-based) at wheel speed v [rad/s] (clutch slips below idle).
+    pub fn ice_speed(&self, gear: u32, v: f64) -> f64 {
+        (v * self.ratio(gear) / self.wheel_radius_m).max(self.ice_idle_rad_s)
+    }
+    fn ratio(&self, gear: u32) -> f64 {
+        let i = (gear.max(1) as usize - 1).min(self.ratios.len() - 1);
+        self.ratios[i]
+    }
+    /// Maximum engine force at the wheels [N] (0 above max engine speed).
+    pub fn ice_force_max(&self, gear: u32, v: f64) -> f64 {
+        if v * self.ratio(gear) / self.wheel_radius_m > self.ice_speed_max_rad_s {
+            0.0
+        } else {
+            self.ice_torque_max_nm * self.ratio(gear) / self.wheel_radius_m
+        }
+    }
+    /// Steady fuel flow for the engine alone delivering F at v in gear g [kg/s].
+    pub fn fuel(&self, gear: u32, v: f64, f: f64) -> f64 {
+        let w = self.ice_speed(gear, v);
+        let p = (f * v).max(0.0);
+        self.fuel_a0 * w + self.fuel_a1 * p + self.fuel_a2 * p * p
+    }
+    /// EM force limit magnitude at the wheels [N].
+    pub fn em_force_max(&self, gear: u32, v: f64) -> f64 {
+        if v * self.ratio(gear) / self.wheel_radius_m > self.ice_speed_max_rad_s {
+            return 0.0;
+        }
+        let t = self.em_torque_max_nm * self.ratio(gear) / self.wheel_radius_m;
+        if v.abs() > 1e-9 {
+            t.min(self.em_power_max_w / v.abs())
+        } else {
+            t
+        }
+    }
+    /// soc_dot for the EM alone delivering F at v [1/s].
+    pub fn soc_dot(&self, v: f64, f: f64, soc: f64) -> f64 {
+        let p = f * v;
+        -(p + self.battery_loss_per_w * (1.0 + (0.6 - soc)) * p * p) / self.battery_energy_j
+    }
+    fn default_gear(&self, v: f64) -> u32 {
+        // Shift up when the engine would exceed 60 % of max speed.
+        for (i, r) in self.ratios.iter().enumerate() {
+            if v * r / self.wheel_radius_m <= 0.6 * self.ice_speed_max_rad_s {
+                return i as u32 + 1;
+            }
+        }
+        self.ratios.len() as u32
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ToyState {
+    t: f64,
+    v: f64,
+    integ: f64,
+    f_act: f64,
+    soc: f64,
+    // outputs held from the last inner step
+    gear: u32,
+    fuel: f64,
+    soc_dot: f64,
+}
+
+const INPUTS: [Role; 8] = [
+    Role::GearRequest,
+    Role::IceEnable,
+    Role::EmEnable,
+    Role::BrakeEnable,
+    Role::SocDisturbance,
+    Role::WheelLoadForce,
+    Role::SpeedRef,
+    Role::SlopeRef,
+];
+const OUTPUTS: [Role; 9] = [
+    Role::Gear,
+    Role::IceOn,
+    Role::EmOn,
+    Role::BrakesAvailable,
+    Role::Soc,
+    Role::SocDot,
+    Role::FuelFlow,
+    Role::WheelSpeed,
+    Role::WheelForce,
+];
+
+/// The toy model instance.
+pub struct ToyModel {
+    p: ToyParams,
+    signals: Vec<SignalInfo>,
+    inputs: [f64; INPUTS.len()],
+    s: ToyState,
+}
+
+impl ToyModel {
+    pub fn new(p: ToyParams) -> Self {
+        let mut signals = Vec::new();
+        let start = [0.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0];
+        for (r, s0) in INPUTS.iter().zip(start) {
+            signals.push(SignalInfo::new(r.key(), Causality::Input, "", r.describe()).with_start(s0));
+        }
+        for r in OUTPUTS {
+            signals.push(SignalInfo::new(r.key(), Causality::Output, "", r.describe()));
+        }
+        let s = ToyState {
+            t: 0.0,
+            v: 0.0,
+            integ: 0.0,
+            f_act: 0.0,
+            soc: p.soc_initial,
+            gear: 1,
+            fuel: 0.0,
+            soc_dot: 0.0,
+        };
+        let mut m = ToyModel {
+            p,
+            signals,
+            inputs: start,
+            s,
+        };
+        m.s.fuel = m.p.fuel(1, 0.0, 0.0);
+        m
+    }
+
+    /// The spec binding every role the model has to the signal of the same name.
+    pub fn spec() -> InterfaceSpec {
+        let all: Vec<Role> = INPUTS.iter().chain(OUTPUTS.iter()).copied().collect();
+        InterfaceSpec::identity(&all)
+    }
+
+    fn inner(&mut self, h: f64) {
+        let p = &self.p;
+        let [gear_req, ice_en, em_en, brk_en, nu, f_load, v_ref, slope] = self.inputs;
+        let v = self.s.v;
+        let gear = if gear_req >= 0.5 {
+            (gear_req.round() as u32).clamp(1, p.ratios.len() as u32)
+        } else {
+            p.default_gear(v.max(0.0))
+        };
+        let ice = ice_en >= 0.5;
+        let em = em_en >= 0.5;
+        let brk = brk_en >= 0.5;
+        let f_ice_max = if ice { p.ice_force_max(gear, v) } else { 0.0 };
+        let f_em_max = if em { p.em_force_max(gear, v) } else { 0.0 };
+        let f_max = f_ice_max + f_em_max;
+        let f_min = -(f_em_max + if brk { p.brake_max_n } else { 0.0 });
+        // PI driver on the speed error, with anti-windup by conditional integration.
+        let e = v_ref - v;
+        let f_req_raw = p.mass_kg * (p.kp_per_s * e + self.s.integ);
+        let f_req = f_req_raw.clamp(f_min, f_max);
+        if f_req == f_req_raw || (f_req_raw > f_max && e < 0.0) || (f_req_raw < f_min && e > 0.0) {
+            self.s.integ += p.ki_per_s2 * e * h;
+        }
+        self.s.f_act += (f_req - self.s.f_act) * h / p.actuator_lag_s;
+        let f_w = self.s.f_act;
+        let a = (f_w - p.road_n(v) - f_load - p.mass_kg * 9.81 * slope.sin()) / p.mass_kg;
+        // Split: the engine takes positive force first, the EM the rest; negative
+        // force goes to the EM down to its limit, then to the brakes.
+        let (f_ice, f_em) = if f_w >= 0.0 {
+            let fi = f_w.min(f_ice_max);
+            (fi, f_w - fi)
+        } else {
+            (0.0, f_w.max(-f_em_max))
+        };
+        self.s.fuel = if ice { p.fuel(gear, v, f_ice) } else { 0.0 };
+        self.s.soc_dot = if em { p.soc_dot(v, f_em, self.s.soc) } else { 0.0 };
+        self.s.soc += (self.s.soc_dot + nu) * h;
+        self.s.v += a * h;
+        // Brakes stop the car but do not drive it backwards.
+        if brk && v >= 0.0 && self.s.v < 0.0 && f_w < 0.0 {
+            self.s.v = 0.0;
+        }
+        self.s.t += h;
+        self.s.gear = gear;
+    }
+}
+
+impl DynamicModel for ToyModel {
+    fn identity(&self) -> ModelIdentity {
+        ModelIdentity {
+            name: "toy:parallel".to_string(),
+            fingerprint: format!("{:?}", self.p),
+        }
+    }
+    fn signals(&self) -> &[SignalInfo] {
+        &self.signals
+    }
+    fn reset(&mut self) -> ModelResult<()> {
+        *self = ToyModel::new(self.p.clone());
+        Ok(())
+    }
+    fn set(&mut self, signal: usize, value: f64) -> ModelResult<()> {
+        if signal < INPUTS.len() {
+            self.inputs[signal] = value;
+            Ok(())
+        } else {
+            Err(ModelError::new(format!("signal {signal} is not an input")))
+        }
+    }
+    fn get(&self, signal: usize) -> ModelResult<f64> {
+        if signal < INPUTS.len() {
+            return Ok(self.inputs[signal]);
+        }
+        let s = &self.s;
+        let out = match OUTPUTS.get(signal - INPUTS.len()) {
+            Some(Role::Gear) => f64::from(s.gear),
+            Some(Role::IceOn) => self.inputs[1].round(),
+            Some(Role::EmOn) => self.inputs[2].round(),
+            Some(Role::BrakesAvailable) => self.inputs[3].round(),
+            Some(Role::Soc) => s.soc,
+            Some(Role::SocDot) => s.soc_dot,
+            Some(Role::FuelFlow) => match self.p.nan_after_s {
+                Some(t) if s.t >= t => f64::NAN,
+                _ => s.fuel,
+            },
+            Some(Role::WheelSpeed) => s.v,
+            Some(Role::WheelForce) => s.f_act,
+            _ => return Err(ModelError::new(format!("no signal {signal}"))),
+        };
+        Ok(out)
+    }
+    fn step(&mut self, dt_s: f64) -> ModelResult<()> {
+        if !(dt_s > 0.0 && dt_s.is_finite()) {
+            return Err(ModelError::new(format!("bad step {dt_s}")));
+        }
+        let n = (dt_s / self.p.inner_step_s).round().max(1.0) as usize;
+        let h = dt_s / n as f64;
+        for _ in 0..n {
+            self.inner(h);
+        }
+        Ok(())
+    }
+    fn time(&self) -> f64 {
+        self.s.t
+    }
+    fn can_save_state(&self) -> bool {
+        true
+    }
+    fn save_state(&mut self) -> ModelResult<SavedState> {
+        Ok(SavedState(Box::new((self.s, self.inputs))))
+    }
+    fn restore_state(&mut self, state: &SavedState) -> ModelResult<()> {
+        match state.0.downcast_ref::<(ToyState, [f64; INPUTS.len()])>() {
+            Some((s, i)) => {
+                self.s = *s;
+                self.inputs = *i;
+                Ok(())
+            }
+            None => Err(ModelError::new("not a toy model state")),
+        }
+    }
+    fn default_spec(&self) -> Option<InterfaceSpec> {
+        Some(ToyModel::spec())
+    }
+}
+
+/// Factory for [`ToyModel`]; `spec` may drop roles to test the requirement errors.
+#[derive(Debug, Clone)]
+pub struct ToyFactory {
+    pub params: ToyParams,
+    pub spec: InterfaceSpec,
+}
+
+impl ToyFactory {
+    pub fn new(params: ToyParams) -> Self {
+        ToyFactory {
+            params,
+            spec: ToyModel::spec(),
+        }
+    }
+}
+
+impl ModelFactory for ToyFactory {
+    fn identity(&self) -> ModelIdentity {
+        ToyModel::new(self.params.clone()).identity()
+    }
+    fn create(&self) -> ModelResult<Box<dyn DynamicModel>> {
+        Ok(Box::new(ToyModel::new(self.params.clone())))
+    }
+    fn spec(&self) -> InterfaceSpec {
+        self.spec.clone()
+    }
+}
