@@ -2,3 +2,16 @@
 //! warm-start chains, region limits, validation and refinement.
 
 pub mod steady;
+pub mod chain;
+pub mod generate;
+pub mod grid;
+pub mod journal;
+pub mod progress;
+#[doc(hidden)]
+pub mod testmodel;
+pub mod validate;
+
+pub use generate::{generate, Job, MapReport, RoundReport, SimplifyOutcome, SimplifyReport};
+pub use grid::{MapGrid, MapKind};
+pub use progress::{Observer, Progress, Silent};
+pub use validate::{fit_percent, Validation, ValidationTrace};
