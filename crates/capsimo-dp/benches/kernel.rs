@@ -173,16 +173,25 @@ fn bench(c: &mut Criterion) {
     let r_backward = per_core_rate(NX * NU * NEDC, 2, || {
         backward_1d(&hev, &grid, &term).expect("backward");
     });
+    let window = Terminal::window(0.499, 0.501);
+    let r_lines = per_core_rate(NX * NU * NEDC, 2, || {
+        backward_1d(&hev, &grid, &window).expect("backward");
+    });
     let r_generic = per_core_rate(NX * NU * 12, 2, || {
         backward(&generic_short, &sg1, &term).expect("backward");
     });
-    if let (Some(k), Some(b), Some(gn)) = (r_kernel, r_backward, r_generic) {
+    if let (Some(k), Some(b), Some(bl), Some(gn)) = (r_kernel, r_backward, r_lines, r_generic) {
         println!("per-core rates (thread CPU time, 1 worker):");
         println!("  kernel_stage alone       {:.3e} evaluations/s/core", k);
         println!(
             "  backward_1d incl. fill   {:.3e} evaluations/s/core ({:.3} s CPU for 401x201x1180)",
             b,
             (NX * NU * NEDC) as f64 / b
+        );
+        println!(
+            "  backward_1d boundary line {:.3e} evaluations/s/core ({:.3} s CPU)",
+            bl,
+            (NX * NU * NEDC) as f64 / bl
         );
         println!("  generic backward         {:.3e} evaluations/s/core", gn);
         println!(
@@ -212,7 +221,6 @@ fn bench(c: &mut Criterion) {
             b.iter(|| p.install(|| backward_1d(&hev, &grid, &term).expect("backward")))
         });
     }
-    let window = Terminal::window(0.499, 0.501);
     let p = pool(2);
     g.bench_function(BenchmarkId::new("401x201x1180_boundary_line", "2t"), |b| {
         b.iter(|| p.install(|| backward_1d(&hev, &grid, &window).expect("backward")))

@@ -81,7 +81,7 @@ pub(crate) fn bracket_root(
     })
 }
 
-/// The feasible interval of stage `k` from the extreme landings `ext[i] = (lowest, highest)` next
+/// The feasible interval of stage `k` from the extreme landings `ext(i) = (lowest, highest)` next
 /// state over the feasible controls at grid node `i`, the feasible interval `nb` of stage `k + 1`,
 /// `extreme(x)` (the same at an arbitrary state) and `value_at(x)` (the stage-`k` cost-to-go there).
 #[allow(clippy::too_many_arguments)]
@@ -89,7 +89,7 @@ pub(crate) fn propagate(
     k: usize,
     stages: usize,
     grid: &crate::RegularGrid,
-    ext: &[(f64, f64)],
+    ext: &dyn Fn(usize) -> (f64, f64),
     nb: crate::Boundary,
     extreme: &mut dyn FnMut(f64) -> Result<(f64, f64), DpError>,
     value_at: &mut dyn FnMut(f64) -> Result<f64, DpError>,
@@ -98,7 +98,12 @@ pub(crate) fn propagate(
     let tol = crate::grid::SNAP * grid.step();
     let infeasible = DpError::Infeasible { stage: k, stages };
     // Lower boundary: the smallest state whose highest landing reaches nb.lo.
-    let first = ext.iter().position(|e| e.1 >= nb.lo - tol).ok_or(infeasible.clone())?;
+    // The extreme landings grow with the state (the method's premise), so binary searches find the
+    // bracketing nodes with O(log n) row scans.
+    let first = partition(n, |i| ext(i).1 < nb.lo - tol);
+    if first == n {
+        return Err(infeasible);
+    }
     let lo = if first == 0 {
         grid.min()
     } else {
@@ -106,16 +111,20 @@ pub(crate) fn propagate(
         let (a, b) = (grid.value(first - 1), grid.value(first));
         bracket_root(
             a,
-            ext[first - 1].1 - nb.lo,
+            ext(first - 1).1 - nb.lo,
             b,
-            ext[first].1 - nb.lo,
+            ext(first).1 - nb.lo,
             grid.step(),
             Side::High,
             &mut g,
         )?
     };
     // Upper boundary: the largest state whose lowest landing stays at or below nb.hi.
-    let last = ext.iter().rposition(|e| e.0 <= nb.hi + tol).ok_or(infeasible.clone())?;
+    let after = partition(n, |i| ext(i).0 <= nb.hi + tol);
+    if after == 0 {
+        return Err(infeasible);
+    }
+    let last = after - 1;
     let hi = if last == n - 1 {
         grid.max()
     } else {
@@ -123,9 +132,9 @@ pub(crate) fn propagate(
         let (a, b) = (grid.value(last), grid.value(last + 1));
         bracket_root(
             a,
-            ext[last].0 - nb.hi,
+            ext(last).0 - nb.hi,
             b,
-            ext[last + 1].0 - nb.hi,
+            ext(last + 1).0 - nb.hi,
             grid.step(),
             Side::Low,
             &mut g,
@@ -137,4 +146,18 @@ pub(crate) fn propagate(
     let j_lo = value_at(lo)?;
     let j_hi = value_at(hi)?;
     Ok(crate::Boundary { lo, j_lo, hi, j_hi })
+}
+
+/// First index in `0..n` where `pred` is false (`pred` true on a prefix).
+fn partition(n: usize, pred: impl Fn(usize) -> bool) -> usize {
+    let (mut lo, mut hi) = (0, n);
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if pred(mid) {
+            lo = mid + 1;
+        } else {
+            hi = mid;
+        }
+    }
+    lo
 }

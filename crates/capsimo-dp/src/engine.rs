@@ -550,7 +550,7 @@ pub fn backward_observed<P: Problem>(
                 k,
                 n_stages,
                 &l.grid,
-                &ext,
+                &|i: usize| ext[i],
                 l.feasible[k + 1],
                 &mut extreme,
                 &mut value_at,

@@ -367,9 +367,7 @@ fn boundaries_1d<P: Problem1d>(
     row_c: &mut [f64],
     row_d: &mut [f64],
 ) -> Result<Boundary, DpError> {
-    let ext: Vec<(f64, f64)> = (0..grid.len())
-        .map(|i| extreme_landing(grid.value(i), tables.cost_row(i), tables.dx_row(i)))
-        .collect();
+    let ext = |i: usize| extreme_landing(grid.value(i), tables.cost_row(i), tables.dx_row(i));
     let row = std::cell::RefCell::new((row_c, row_d));
     let mut extreme = |x: f64| -> Result<(f64, f64), DpError> {
         let mut r = row.borrow_mut();
