@@ -352,7 +352,6 @@ fn minimise<P: Problem>(p: &P, k: usize, s: usize, sc: &mut Scratch, next: &Next
     // Best by level set when nothing is feasible: (level, value, arg, cost).
     let mut fallback = (f64::INFINITY, f64::INFINITY, u32::MAX, f64::INFINITY);
     let mut min_level = f64::INFINITY;
-    let nd = sc.nxt.len();
     for (ui, u) in sc.ubuf.chunks_exact(m).enumerate() {
         let c = match p.step(k, &sc.x, u, &mut sc.nxt) {
             None => continue,
@@ -388,11 +387,11 @@ fn minimise<P: Problem>(p: &P, k: usize, s: usize, sc: &mut Scratch, next: &Next
                 best.value = total;
                 best.arg = ui as u32;
                 best.cost = c;
-                best.best_next_copy(&sc.nxt, &mut sc.best_next, nd);
+                sc.best_next.copy_from_slice(&sc.nxt);
             }
         } else if best.arg == u32::MAX && (lv < fallback.0 || (lv == fallback.0 && total < fallback.1)) {
             fallback = (lv, total, ui as u32, c);
-            best.best_next_copy(&sc.nxt, &mut sc.best_next, nd);
+            sc.best_next.copy_from_slice(&sc.nxt);
         }
     }
     if level_mode {
@@ -406,13 +405,6 @@ fn minimise<P: Problem>(p: &P, k: usize, s: usize, sc: &mut Scratch, next: &Next
         best.level = f64::NEG_INFINITY;
     }
     Ok(best)
-}
-
-impl Choice {
-    #[inline]
-    fn best_next_copy(&self, from: &[f64], to: &mut [f64], nd: usize) {
-        to[..nd].copy_from_slice(&from[..nd]);
-    }
 }
 
 /// Backward recursion of the generic engine in the current rayon pool.

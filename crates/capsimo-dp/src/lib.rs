@@ -12,10 +12,17 @@
 //!   on a [`RegularGrid`]; per stage the problem fills caller-owned tables `cost[u]` or `cost[x][u]`
 //!   and `dx[x][u]`, the kernel minimises `cost + J_{k+1}(x + dx)` allocation-free.
 //!
-//! Terminal conditions ([`Terminal`]): the penalty `c (x - x_f)²` of eq. 20 (plus optional bounds),
-//! an exact final state / window by the boundary-line method of Sundström, Ambühl & Guzzella (2009)
-//! (one continuous state), or explicit values. Both forward passes re-minimise at the actual
-//! (off-grid) state against the stored cost-to-go, as DPM does.
+//! Terminal conditions ([`Terminal`]): the penalty `c (x - x_f)²` of eq. 20 (plus optional bounds);
+//! an exact final state or window by the boundary-line method of Sundström, Ambühl & Guzzella (2009)
+//! (one continuous state, both engines); a final box in any number of dimensions by the level-set
+//! method of Elbert, Ebbesen & Guzzella (2013) (generic engine); or explicit values. Both forward
+//! passes re-minimise at the actual (off-grid) state against the stored cost-to-go, as DPM does.
+//!
+//! Errors ([`DpError`]) name the stage, state index and control index at fault;
+//! [`DpError::Infeasible`] names the stage where feasibility is lost (see its docs).
+//!
+//! Speed (bench `benches/kernel.rs`, 401 states × 201 controls × 1180 stages): the fast kernel
+//! does about 4e8 state-control evaluations per second per core, about 11× the generic engine.
 //!
 //! Conventions: stage `k` is the step from time index `k` to `k + 1`; finite costs must stay below
 //! [`INF_THRESHOLD`]; ties between controls go to the lowest control index; landing within
