@@ -196,11 +196,10 @@ pub fn read_csv_str(text: &str, file: &Path, layout: &CsvLayout) -> Result<GridM
     }
     let wrap = |e: Error| perr(header_line, e.to_string());
     let mut axes = Vec::with_capacity(nd);
-    for d in 0..nd {
+    for (d, (name, unit)) in cols[..nd].iter().enumerate() {
         let mut u: Vec<f64> = coords.iter().skip(d).step_by(nd).copied().collect();
         u.sort_by(f64::total_cmp);
         u.dedup();
-        let (name, unit) = &cols[d];
         axes.push(Axis::new(name.clone(), unit.clone(), u, layout.discrete.contains(name)).map_err(wrap)?);
     }
     let grid = Grid::new(axes).map_err(wrap)?;

@@ -86,7 +86,7 @@ fn push_tag(out: &mut Vec<u8>, ty: u32, n: usize) -> Result<()> {
 }
 
 fn pad8(out: &mut Vec<u8>) {
-    while out.len() % 8 != 0 {
+    while out.len() & 7 != 0 {
         out.push(0);
     }
 }
@@ -312,7 +312,7 @@ fn parse_matrix(el: &Element<'_>) -> std::result::Result<Option<(String, Var)>, 
         .into_iter()
         .map(|d| if d >= 0.0 { d as usize } else { usize::MAX })
         .collect();
-    if dims.iter().any(|&d| d == usize::MAX) {
+    if dims.contains(&usize::MAX) {
         return Err(format!("array at byte {}: negative dimension", el.at));
     }
     let name_el = c.element("array name")?;
@@ -338,7 +338,7 @@ fn parse_matrix(el: &Element<'_>) -> std::result::Result<Option<(String, Var)>, 
             ));
         }
         let rows = dims.first().copied().unwrap_or(0);
-        let cols = if rows == 0 { 0 } else { numel / rows };
+        let cols = numel.checked_div(rows).unwrap_or(0);
         let text = (0..rows)
             .map(|r| {
                 let row: Vec<u32> = (0..cols).map(|k| units[r + k * rows]).collect();
@@ -361,11 +361,12 @@ fn parse_matrix(el: &Element<'_>) -> std::result::Result<Option<(String, Var)>, 
 /// Numeric payload of any numeric miType as f64 (None if the length does not fit the type).
 fn numbers(ty: u32, b: &[u8]) -> Option<Vec<f64>> {
     fn conv<const N: usize>(b: &[u8], f: impl Fn([u8; N]) -> f64) -> Option<Vec<f64>> {
-        if b.len() % N != 0 {
+        let chunks = b.chunks_exact(N);
+        if !chunks.remainder().is_empty() {
             return None;
         }
         Some(
-            b.chunks_exact(N)
+            chunks
                 .map(|c| {
                     let mut a = [0u8; N];
                     a.copy_from_slice(c);
@@ -392,13 +393,13 @@ fn numbers(ty: u32, b: &[u8]) -> Option<Vec<f64>> {
 /// Code units of char data (UTF-16 units, UTF-8 bytes or UTF-32 scalars).
 fn char_units(ty: u32, b: &[u8]) -> Option<Vec<u32>> {
     match ty {
-        MI_UINT16 | MI_UTF16 if b.len() % 2 == 0 => Some(
+        MI_UINT16 | MI_UTF16 if b.len() & 1 == 0 => Some(
             b.chunks_exact(2)
                 .map(|c| u32::from(u16::from_le_bytes([c[0], c[1]])))
                 .collect(),
         ),
         MI_UINT8 | MI_UTF8 | MI_INT8 => Some(b.iter().map(|&x| u32::from(x)).collect()),
-        MI_UTF32 | MI_UINT32 if b.len() % 4 == 0 => Some(
+        MI_UTF32 | MI_UINT32 if b.len() & 3 == 0 => Some(
             b.chunks_exact(4)
                 .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
                 .collect(),
@@ -565,5 +566,23 @@ mod tests {
         .unwrap();
         let e = read_mat_bytes(&other, f).unwrap_err().to_string();
         assert!(e.contains("not a capsimo map"), "{e}");
+    }
+
+    /// Files re-saved by SciPy's `savemat` (plain and compressed) read back bit-exactly.
+    #[test]
+    fn reads_files_written_by_scipy() {
+        let q = awkward_map();
+        for (name, bytes) in [
+            ("scipy_savemat.mat", &include_bytes!("testdata/scipy_savemat.mat")[..]),
+            (
+                "scipy_savemat_compressed.mat",
+                &include_bytes!("testdata/scipy_savemat_compressed.mat")[..],
+            ),
+        ] {
+            let back = read_mat_bytes(bytes, Path::new(name)).unwrap();
+            assert_bit_identical(&q.map, &back.map);
+            assert_eq!(q.meta, back.meta, "{name}");
+            assert_eq!(q.limits, back.limits, "{name}");
+        }
     }
 }

@@ -186,6 +186,8 @@ pub(crate) mod tests {
             "test",
         );
         meta.provenance.params = serde_json::json!({"n_w": 10, "epsilon": 1e-3});
+        // Fixed (not the crate version) so the third-party fixtures in testdata/ stay valid.
+        meta.provenance.tool_version = "0.1.0".into();
         QuasiStaticMap::with_region_limits(meta, m, 2).unwrap()
     }
 

@@ -333,4 +333,22 @@ mod tests {
         });
         assert!(parse_npy(&v[..v.len() - 8]).unwrap_err().contains("data bytes"));
     }
+
+    /// Archives written by `numpy.savez` (stored, zip64 headers) and
+    /// `numpy.savez_compressed` read back bit-exactly.
+    #[test]
+    fn reads_archives_written_by_numpy() {
+        let q = awkward_map();
+        for (name, bytes) in [
+            ("numpy_savez.npz", &include_bytes!("testdata/numpy_savez.npz")[..]),
+            (
+                "numpy_savez_compressed.npz",
+                &include_bytes!("testdata/numpy_savez_compressed.npz")[..],
+            ),
+        ] {
+            let back = read_npz_bytes(bytes, Path::new(name)).unwrap();
+            assert_bit_identical(&q.map, &back.map);
+            assert_eq!(q.meta, back.meta, "{name}");
+        }
+    }
 }

@@ -280,8 +280,8 @@ impl SteadyStateDetector {
         }
         let full = self.filled == self.window;
         let base = self.head * self.n;
-        for j in 0..self.n {
-            let d = (z[j] - self.last[j]).abs();
+        for (j, &zj) in z.iter().enumerate() {
+            let d = (zj - self.last[j]).abs();
             if full {
                 let old = self.ring[base + j];
                 if old.is_nan() {
@@ -297,7 +297,7 @@ impl SteadyStateDetector {
                 self.bad[j] += 1;
                 self.ring[base + j] = f64::NAN;
             }
-            self.last[j] = z[j];
+            self.last[j] = zj;
         }
         self.head += 1;
         if self.head == self.window {
@@ -444,14 +444,13 @@ impl DerivativeTest {
         }
         self.samples += 1;
         let mut steady = self.samples > 1;
-        for j in 0..self.n {
-            let x = z[j];
+        for (j, &x) in z.iter().enumerate() {
             if x.abs() > self.z_max[j] {
                 self.z_max[j] = x.abs();
             }
             let rate = (x - self.last[j]).abs() / self.h_s / self.z_max[j].max(self.floors[j]);
-            // `!(rate <= ε)` so that NaN counts as not steady.
-            if !(rate <= self.tolerance) {
+            // NaN (a non-finite sample) counts as not steady.
+            if rate.is_nan() || rate > self.tolerance {
                 steady = false;
             }
             self.last[j] = x;
