@@ -406,6 +406,16 @@ fn min_at(x: f64, cost: &[f64], dx: &[f64], next: &CostToGo1d) -> (f64, Option<u
 /// (assuming the highest/lowest reachable next state grows with the state, as for a SOC), and
 /// interpolation next to them uses the boundary point rather than an infeasible node.
 pub fn backward_1d<P: Problem1d>(p: &P, grid: &RegularGrid, terminal: &Terminal) -> Result<Solution1d, DpError> {
+    backward_1d_observed(p, grid, terminal, &mut |_| {})
+}
+
+/// [`backward_1d`], calling `observer(k)` after stage `k` is done (for progress reporting).
+pub fn backward_1d_observed<P: Problem1d>(
+    p: &P,
+    grid: &RegularGrid,
+    terminal: &Terminal,
+    observer: &mut dyn FnMut(usize),
+) -> Result<Solution1d, DpError> {
     let n_stages = p.stages();
     let nu = p.controls();
     if n_stages == 0 {
@@ -473,6 +483,7 @@ pub fn backward_1d<P: Problem1d>(p: &P, grid: &RegularGrid, terminal: &Terminal)
                 stages: n_stages,
             });
         }
+        observer(k);
     }
     Ok(Solution1d {
         grid: *grid,

@@ -79,7 +79,9 @@ mod terminal;
 pub use engine::{backward, backward_observed, ControlGrid, Problem, Solution, Trajectory};
 pub use error::DpError;
 pub use grid::{Dim, RegularGrid, StateGrid, MAX_CONTINUOUS_DIMS, SNAP};
-pub use kernel::{backward_1d, kernel_stage, CostLayout, Problem1d, Solution1d, StageTables, Trajectory1d};
+pub use kernel::{
+    backward_1d, backward_1d_observed, kernel_stage, CostLayout, Problem1d, Solution1d, StageTables, Trajectory1d,
+};
 pub use line::{Boundary, CostToGo1d, INF_THRESHOLD};
 pub use terminal::Terminal;
 

@@ -875,3 +875,144 @@ fn level_set_and_boundary_line_agree_on_smooth_window() {
         assert_eq!(a.level_set(k), b.level_set(k));
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// A miniature parallel HEV: per-control fuel, SOC increments from a per-stage EM table, EM and
+// ICE limits as NaN/inf entries, a SOC window per stage. Kernel (PerControl layout) vs generic.
+
+struct MiniHev {
+    /// a[k][u]: SOC increment at unit voltage factor, NaN beyond the EM limit.
+    a: Vec<Vec<f64>>,
+    fuel: Vec<Vec<f64>>,
+    /// Bounds on x_{k+1}.
+    bounds: Vec<(f64, f64)>,
+}
+
+impl MiniHev {
+    fn new(seed: u64, n: usize, nu: usize) -> Self {
+        let mut r = Rng(seed);
+        let mut a = Vec::new();
+        let mut fuel = Vec::new();
+        let mut bounds = Vec::new();
+        for k in 0..n {
+            let demand = 2.0 * r.unit() - 0.6;
+            let em_lim = 0.7 + 0.3 * r.unit();
+            let mut ak = Vec::new();
+            let mut fk = Vec::new();
+            for u in 0..nu {
+                let f_em = -1.0 + 2.0 * u as f64 / (nu - 1) as f64;
+                ak.push(if f_em.abs() > em_lim {
+                    f64::NAN
+                } else {
+                    -0.02 * f_em * if f_em > 0.0 { 1.1 } else { 0.9 }
+                });
+                let f_ice = demand - f_em;
+                fk.push(if f_ice > 1.0 {
+                    f64::INFINITY
+                } else {
+                    0.1 * f_ice.max(0.0) + 0.02 * (f_ice > 0.0) as u8 as f64
+                });
+            }
+            a.push(ak);
+            fuel.push(fk);
+            bounds.push(if k == n / 2 {
+                (0.45, 0.62)
+            } else {
+                (f64::NEG_INFINITY, f64::INFINITY)
+            });
+        }
+        MiniHev { a, fuel, bounds }
+    }
+    fn volt(x: f64) -> f64 {
+        1.0 / (0.9 + 0.3 * x)
+    }
+}
+
+impl Problem1d for MiniHev {
+    fn stages(&self) -> usize {
+        self.a.len()
+    }
+    fn controls(&self) -> usize {
+        self.a[0].len()
+    }
+    fn cost_layout(&self) -> CostLayout {
+        CostLayout::PerControl
+    }
+    fn next_bounds(&self, k: usize) -> (f64, f64) {
+        self.bounds[k]
+    }
+    fn fill(&self, k: usize, grid: &RegularGrid, t: &mut StageTables) -> Result<(), DpError> {
+        let nu = t.nu();
+        let (c, d) = t.tables_mut();
+        c.copy_from_slice(&self.fuel[k]);
+        for i in 0..grid.len() {
+            let s = Self::volt(grid.value(i));
+            for u in 0..nu {
+                d[i * nu + u] = self.a[k][u] * s;
+            }
+        }
+        Ok(())
+    }
+    fn fill_at(&self, k: usize, x: f64, cost: &mut [f64], dx: &mut [f64]) -> Result<(), DpError> {
+        cost.copy_from_slice(&self.fuel[k]);
+        for (d, a) in dx.iter_mut().zip(&self.a[k]) {
+            *d = a * Self::volt(x);
+        }
+        Ok(())
+    }
+}
+
+impl Problem for MiniHev {
+    fn stages(&self) -> usize {
+        self.a.len()
+    }
+    fn control_dim(&self) -> usize {
+        1
+    }
+    fn controls(&self, _k: usize, _x: &[f64], out: &mut Vec<f64>) {
+        out.extend((0..self.a[0].len()).map(|u| u as f64));
+    }
+    fn step(&self, k: usize, x: &[f64], u: &[f64], next: &mut [f64]) -> Option<f64> {
+        let u = u[0] as usize;
+        let d = self.a[k][u] * Self::volt(x[0]);
+        next[0] = x[0] + d;
+        let (lo, hi) = self.bounds[k];
+        (d.is_finite() && next[0] >= lo && next[0] <= hi).then_some(self.fuel[k][u])
+    }
+}
+
+#[test]
+fn per_control_kernel_with_bounds_equals_generic() {
+    let p = MiniHev::new(21, 30, 41);
+    let rg = RegularGrid::new(0.4, 0.7, 61).unwrap();
+    let grid = StateGrid::new(vec![Dim::Continuous(rg.values())]).unwrap();
+    for term in [
+        Terminal::penalty(vec![0.55], vec![50.0]),
+        Terminal::window(0.545, 0.555),
+    ] {
+        let mut stages_seen = Vec::new();
+        let a = backward_1d_observed(&p, &rg, &term, &mut |k| stages_seen.push(k)).unwrap();
+        assert_eq!(stages_seen, (0..30).rev().collect::<Vec<_>>());
+        let b = backward(&p, &grid, &term).unwrap();
+        for k in 0..=30 {
+            for (i, (x, y)) in a.cost_to_go(k).iter().zip(b.cost_to_go(k)).enumerate() {
+                assert!(
+                    x == y || (x - y).abs() <= 1e-12 * x.abs().max(1.0),
+                    "stage {k} node {i}: {x} vs {y}"
+                );
+            }
+        }
+        let ta = a.forward(&p, 0.55).unwrap();
+        let tb = b.forward(&p, &[0.55]).unwrap();
+        assert_eq!(ta.u, tb.u.iter().map(|u| u[0] as usize).collect::<Vec<_>>());
+        let x_mid = ta.x[16];
+        assert!(
+            (0.45..=0.62).contains(&x_mid),
+            "state bound at stage 15 respected: {x_mid}"
+        );
+        if matches!(term, Terminal::BoundaryLine { .. }) {
+            let xf = *ta.x.last().unwrap();
+            assert!((0.545..=0.555).contains(&xf), "final window reached: {xf}");
+        }
+    }
+}
