@@ -5,6 +5,7 @@
 //! empty CSV cells).
 #![forbid(unsafe_code)]
 
+pub mod figures;
 pub mod html;
 pub mod plot;
 pub mod png;

@@ -4,12 +4,19 @@
 //! final soc), plus the rule-based reference, grid-convergence sweeps and the
 //! conventional car's replay, all on the same stages.
 
+mod replay;
+
+pub use replay::{replay_split, trace_from_run};
+
 use std::time::Instant;
 
 use capsimo_dp::{backward_1d, CostLayout, DpError, Problem1d, RegularGrid, StageTables, Terminal};
 use rayon::prelude::*;
 
-use crate::quasistatic::{simulate_parallel, soc_rate_per_s, FuelMap, ParallelProblem, Run, SocMap, Stage};
+use crate::quasistatic::{
+    simulate_conventional, simulate_parallel, soc_rate_per_s, stages_from_trace, FuelMap, ParallelProblem, Run, SocMap,
+    Stage, Trace,
+};
 use crate::study::{FinalState, OptimizeSettings};
 use crate::{Error, Result};
 
@@ -455,6 +462,119 @@ pub fn convergence(
         })
         .collect()
 }
+
+/// The rule-based reference on the same quasi-static model: the model's own
+/// controller's split, recovered from its recorded soc, replayed from soc_0;
+/// and the DP optimum that must end at the same final soc, inside a soc window
+/// widened to what the rule itself used, so that both have the same freedom.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct RuleBasedComparison {
+    /// The rule-based split replayed on the quasi-static model.
+    pub run: Run,
+    /// The DP optimum with soc(t_f) = the rule's final soc.
+    pub dp_fuel_kg: f64,
+    pub dp_l_per_100km: f64,
+    pub soc_window: (f64, f64),
+}
+
+/// Everything known about a hybrid configuration on the quasi-static level.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct HybridEvaluation {
+    pub stages: Vec<Stage>,
+    /// The optimum with the study's final-state handling.
+    pub optimum: Optimum,
+    /// The optimum with the other handling (penalty vs exact), for comparison.
+    pub alternative: Option<(String, Optimum)>,
+    pub rule_based: Option<RuleBasedComparison>,
+}
+
+/// Linear interpolation of a trace signal at time `t`.
+fn at_time(t: &[f64], y: &[f64], x: f64) -> f64 {
+    let n = t.len();
+    if x <= t[0] {
+        return y[0];
+    }
+    if x >= t[n - 1] {
+        return y[n - 1];
+    }
+    let i = t.partition_point(|&ti| ti <= x) - 1;
+    y[i] + (x - t[i]) / (t[i + 1] - t[i]) * (y[i + 1] - y[i])
+}
+
+/// The conventional car on its own trace: stages, the f_ICE replay, clamped stage count.
+pub fn evaluate_conventional(trace: &Trace, fuel: &dyn FuelMap, dt_s: f64) -> Result<(Vec<Stage>, Run, usize)> {
+    let stages = stages_from_trace(trace, dt_s)?;
+    let (run, clamped) = simulate_conventional(&stages, fuel, 0.02)?;
+    Ok((stages, run, clamped))
+}
+
+/// The hybrid on its own trace: the optimum (and, with `compare`, the other
+/// final-state handling and the rule-based reference when the trace carries soc).
+pub fn evaluate_hybrid(
+    trace: &Trace,
+    fuel: &dyn FuelMap,
+    em: &dyn SocMap,
+    setup: &DpSetup,
+    dt_s: f64,
+    compare: bool,
+) -> Result<HybridEvaluation> {
+    let stages = stages_from_trace(trace, dt_s)?;
+    let optimum = optimize_parallel(&stages, fuel, em, setup)?;
+    let mut alternative = None;
+    let mut rule_based = None;
+    if compare {
+        let (name, other) = match setup.final_soc {
+            FinalSoc::Exact { soc_f } => (
+                "penalty",
+                FinalSoc::Penalty {
+                    soc_f,
+                    c_kg: DEFAULT_COMPARISON_PENALTY_KG,
+                },
+            ),
+            FinalSoc::Penalty { soc_f, .. } => ("exact", FinalSoc::Exact { soc_f }),
+        };
+        let s = DpSetup {
+            final_soc: other,
+            ..*setup
+        };
+        alternative = Some((name.to_string(), optimize_parallel(&stages, fuel, em, &s)?));
+        if let Some(soc) = &trace.soc {
+            let mut at: Vec<f64> = stages.iter().map(|s| at_time(&trace.time_s, soc, s.t_s)).collect();
+            let last = stages.last().map_or(0.0, |s| s.t_s + s.dt_s);
+            at.push(at_time(&trace.time_s, soc, last));
+            let lo = at.iter().copied().fold(setup.soc_min, f64::min);
+            let hi = at.iter().copied().fold(setup.soc_max, f64::max);
+            let p = ParallelProblem::new(stages.clone(), fuel, em, setup.control_points, lo, hi)?;
+            let policy = recover_em_policy(&p, &at)?;
+            let run = p.simulate(setup.soc_initial, &policy)?;
+            let soc_f = run.soc_final().clamp(lo, hi);
+            let s = DpSetup {
+                soc_min: lo,
+                soc_max: hi,
+                final_soc: FinalSoc::Exact { soc_f },
+                ..*setup
+            };
+            let o = optimize_parallel(&stages, fuel, em, &s)?;
+            rule_based = Some(RuleBasedComparison {
+                run,
+                dp_fuel_kg: o.run.fuel_kg,
+                dp_l_per_100km: o.run.l_per_100km(),
+                soc_window: (lo, hi),
+            });
+        }
+    }
+    Ok(HybridEvaluation {
+        stages,
+        optimum,
+        alternative,
+        rule_based,
+    })
+}
+
+/// Penalty coefficient used for the penalty-vs-exact comparison when the
+/// study itself asks for the exact final soc [kg per unit soc²]: large enough
+/// that a soc deviation of 0.01 costs far more than the fuel it would save.
+pub const DEFAULT_COMPARISON_PENALTY_KG: f64 = 1000.0;
 
 #[cfg(test)]
 mod tests;

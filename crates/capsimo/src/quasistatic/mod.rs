@@ -21,14 +21,19 @@
 //! * An EM at exactly zero force whose map has no value at (γ, v) is idle
 //!   (d soc/dt = 0); any other point outside a map's region is infeasible.
 
+mod maps;
 mod trace;
 
+pub use maps::{EmMap, IceMap};
 pub use trace::{trapz, Trace, TRACE_COLUMNS};
 
 use crate::{Error, Result};
 
 /// Fuel density [kg/l] used to convert kg to litres (gasoline, ADVISOR's value).
 pub const FUEL_DENSITY_KG_PER_L: f64 = 0.749;
+
+/// Lower heating value of the fuel [J/kg] (gasoline, ADVISOR's value), for efficiencies.
+pub const FUEL_LHV_J_PER_KG: f64 = 42.6e6;
 
 /// Below this stage-average wheel speed [m/s] the vehicle is at standstill.
 pub const STANDSTILL_MPS: f64 = 0.05;

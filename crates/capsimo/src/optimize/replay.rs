@@ -1,0 +1,137 @@
+//! The optimum checked on the real thing: the optimal split commanded into the
+//! dynamic model over the cycle (roles `split_command_enable`,
+//! `split_em_force`, `ice_enable`), and the conversion of a recorded run into
+//! the [`Trace`] the quasi-static model is driven by.
+
+use crate::cycle::DriveCycle;
+use crate::model::{BoundModel, Role};
+use crate::quasistatic::{Stage, Trace};
+use crate::sim::CycleRun;
+use crate::{Error, Result};
+
+/// A recorded dynamic run as a trace (gear, soc and fuel flow included).
+/// Needs the `gear` role to have been bound during the run.
+pub fn trace_from_run(run: &CycleRun, name: &str) -> Result<Trace> {
+    let mut gear = Vec::with_capacity(run.gear.len());
+    for (i, &g) in run.gear.iter().enumerate() {
+        if !(g.is_finite() && g >= 0.0) {
+            return Err(Error::Other(format!(
+                "{name}: the model reports no gear at t = {} s (role 'gear' unbound or not finite); \
+                 the quasi-static model needs the gear sequence",
+                run.time_s.get(i).copied().unwrap_or(f64::NAN)
+            )));
+        }
+        gear.push(g.round() as u32);
+    }
+    let t = Trace {
+        name: name.to_string(),
+        time_s: run.time_s.clone(),
+        v_w_mps: run.v_w_mps.clone(),
+        f_w_n: run.f_w_n.clone(),
+        gear,
+        fuel_kg_s: Some(run.fuel_flow_kg_s.clone()),
+        soc: run.soc.clone(),
+    };
+    t.validate()?;
+    Ok(t)
+}
+
+/// Replays a split (one EM force per stage, engine enabled where the optimum
+/// runs it) in the dynamic model over `cycle`: the model's driver follows the
+/// cycle as in [`crate::sim::run_cycle`], but its own split controller is
+/// replaced by the command. Returns the recorded run.
+pub fn replay_split(
+    model: &mut BoundModel,
+    cycle: &DriveCycle,
+    stages: &[Stage],
+    f_em_n: &[f64],
+    f_ice_n: &[f64],
+    soc_initial: f64,
+    comm_step_s: f64,
+) -> Result<CycleRun> {
+    model.require(
+        &[
+            Role::SpeedRef,
+            Role::WheelSpeed,
+            Role::WheelForce,
+            Role::FuelFlow,
+            Role::SplitCommandEnable,
+            Role::SplitEmForce,
+            Role::IceEnable,
+        ],
+        "replaying the optimal power split",
+    )?;
+    if stages.is_empty() || f_em_n.len() != stages.len() || f_ice_n.len() != stages.len() {
+        return Err(Error::Other(format!(
+            "replay: {} stages, {} EM forces, {} engine forces",
+            stages.len(),
+            f_em_n.len(),
+            f_ice_n.len()
+        )));
+    }
+    let dt = comm_step_s;
+    if !(dt.is_finite() && dt > 0.0) {
+        return Err(Error::config(
+            "study",
+            "simplify.comm_step_s",
+            format!("{dt} must be > 0"),
+        ));
+    }
+    model.reset()?;
+    model.set_if_bound(Role::SocInitial, soc_initial)?;
+    model.set(Role::SplitCommandEnable, 1.0)?;
+    let t0 = cycle.time_s[0];
+    let t_end = cycle.time_s[cycle.time_s.len() - 1] - t0;
+    let n = (t_end / dt - 1e-9).ceil().max(0.0) as usize;
+    let has_slope = model.has(Role::SlopeRef);
+    let has_gear = model.has(Role::Gear);
+    let has_soc = model.has(Role::Soc);
+    let mut run = CycleRun {
+        soc: has_soc.then(|| Vec::with_capacity(n + 1)),
+        ..CycleRun::default()
+    };
+    let record = |model: &BoundModel, run: &mut CycleRun, t: f64, vr: f64| -> Result<()> {
+        run.time_s.push(t);
+        run.v_ref_mps.push(vr);
+        run.v_w_mps.push(model.get(Role::WheelSpeed)?);
+        run.f_w_n.push(model.get(Role::WheelForce)?);
+        run.gear.push(if has_gear { model.get(Role::Gear)? } else { f64::NAN });
+        run.fuel_flow_kg_s.push(model.get(Role::FuelFlow)?);
+        if let Some(s) = run.soc.as_mut() {
+            s.push(model.get(Role::Soc)?);
+        }
+        Ok(())
+    };
+    let stage_at = |t: f64| -> usize {
+        let k = stages.partition_point(|s| s.t_s <= t + 1e-9);
+        k.saturating_sub(1).min(stages.len() - 1)
+    };
+    let command = |model: &mut BoundModel, t: f64| -> Result<()> {
+        let k = stage_at(t);
+        model.set(Role::SplitEmForce, f_em_n[k])?;
+        model.set(Role::IceEnable, if f_ice_n[k] > 0.0 { 1.0 } else { 0.0 })?;
+        Ok(())
+    };
+    let v0 = cycle.speed_at(t0);
+    model.set(Role::SpeedRef, v0)?;
+    if has_slope {
+        model.set(Role::SlopeRef, cycle.slope_at(t0))?;
+    }
+    command(model, t0)?;
+    record(model, &mut run, 0.0, v0)?;
+    let start = std::time::Instant::now();
+    for k in 0..n {
+        let t = k as f64 * dt;
+        let t_next = ((k + 1) as f64 * dt).min(t_end);
+        let vr = cycle.speed_at(t0 + t_next);
+        model.set(Role::SpeedRef, vr)?;
+        if has_slope {
+            model.set(Role::SlopeRef, cycle.slope_at(t0 + t_next))?;
+        }
+        command(model, stages[0].t_s + t)?;
+        model.step(t_next - t)?;
+        record(model, &mut run, t_next, vr)?;
+    }
+    run.wall_s = start.elapsed().as_secs_f64();
+    Ok(run)
+}
