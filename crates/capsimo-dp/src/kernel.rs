@@ -116,7 +116,7 @@ pub trait Problem1d: Sync {
 /// Returns `(value or +inf, control or u32::MAX)`. Costs are NaN-free here (checked beforehand).
 #[inline(always)]
 fn row_min(ti: f64, dx: &[f64], cost: &[f64], inv_h: f64, next: LineView<'_>) -> (f64, u32) {
-    const L: usize = 4;
+    const L: usize = 8;
     let mut best = [BIG; L];
     let mut arg = [u32::MAX; L];
     let nu = dx.len().min(cost.len());
