@@ -14,6 +14,7 @@ pub(crate) enum Side {
 
 /// Illinois (modified regula falsi) on `[a, b]`, falling back to bisection where `g` is not finite.
 /// Stops when the bracket is narrower than `1e-12 h` or `|g|` at the kept end is below `1e-12 h`.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn bracket_root(
     mut a: f64,
     mut ga: f64,
@@ -21,6 +22,7 @@ pub(crate) fn bracket_root(
     mut gb: f64,
     h: f64,
     side: Side,
+    stage: usize,
     g: &mut dyn FnMut(f64) -> Result<f64, DpError>,
 ) -> Result<f64, DpError> {
     let tol = 1e-12 * h;
@@ -50,8 +52,8 @@ pub(crate) fn bracket_root(
         let gc = g(c)?;
         if gc.is_nan() {
             return Err(DpError::NaN {
-                what: "boundary-line search".into(),
-                stage: 0,
+                what: format!("boundary-line search (landing from state {c})"),
+                stage,
                 state: 0,
                 control: 0,
             });
@@ -116,6 +118,7 @@ pub(crate) fn propagate(
             ext(first).1 - nb.lo,
             grid.step(),
             Side::High,
+            k,
             &mut g,
         )?
     };
@@ -137,6 +140,7 @@ pub(crate) fn propagate(
             ext(last + 1).0 - nb.hi,
             grid.step(),
             Side::Low,
+            k,
             &mut g,
         )?
     };
