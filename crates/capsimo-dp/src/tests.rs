@@ -1016,3 +1016,29 @@ fn per_control_kernel_with_bounds_equals_generic() {
         }
     }
 }
+
+#[test]
+fn boundary_lines_match_the_analytic_backward_reachable_set() {
+    // f(x, ±0.3) = x ± 0.3 (1 + 0.3 x), so the lines are lo_k = (lo_{k+1} - 0.3) / 1.09 and
+    // hi_k = (hi_{k+1} + 0.3) / 0.91, clamped to the grid [0, 1].
+    let p = Smooth::with_controls(8, 6, 21);
+    let rg = RegularGrid::new(0.0, 1.0, 101).unwrap();
+    let grid = StateGrid::new(vec![Dim::Continuous(rg.values())]).unwrap();
+    let a = backward_1d(&p, &rg, &Terminal::window(0.58, 0.62)).unwrap();
+    let b = backward(&p, &grid, &Terminal::window(0.58, 0.62)).unwrap();
+    let (mut lo, mut hi) = (0.58f64, 0.62f64);
+    for k in (0..=6).rev() {
+        let fa = a.feasible(k);
+        let fb = b.feasible(k).unwrap();
+        assert!(
+            (fa.lo - lo).abs() < 1e-12 && (fa.hi - hi).abs() < 1e-12,
+            "stage {k}: {fa:?} vs [{lo}, {hi}]"
+        );
+        assert!(
+            (fb.lo - lo).abs() < 1e-12 && (fb.hi - hi).abs() < 1e-12,
+            "stage {k}: {fb:?}"
+        );
+        lo = ((lo - 0.3) / 1.09).max(0.0);
+        hi = ((hi + 0.3) / 0.91).min(1.0);
+    }
+}
