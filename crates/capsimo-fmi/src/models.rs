@@ -33,11 +33,34 @@ pub fn resolve(source: &str, vehicle_toml: Option<&str>, origin: &str) -> Result
     }
 }
 
-fn builtin(name: &str, _vehicle_toml: Option<&str>, origin: &str) -> Result<Box<dyn DynamicModel>> {
-    Err(FmiError::Input {
+fn builtin(name: &str, vehicle_toml: Option<&str>, origin: &str) -> Result<Box<dyn DynamicModel>> {
+    let input_err = |message: String| FmiError::Input {
         origin: origin.to_string(),
-        message: format!(
-            "built-in vehicle '{name}' is not available in this build (capsimo-vehicles has no models yet)"
-        ),
-    })
+        message,
+    };
+    let defaults = capsimo_vehicles::VehicleParams::defaults_for(name).ok_or_else(|| {
+        input_err(format!(
+            "unknown built-in vehicle '{name}'; known: {}",
+            capsimo_vehicles::builtin_names().join(", ")
+        ))
+    })?;
+    let params = match vehicle_toml {
+        None => None,
+        Some(text) => {
+            let p = capsimo_vehicles::VehicleParams::from_toml_over(text, origin, &defaults)
+                .map_err(|e| input_err(e.to_string()))?;
+            // An FMU must be self-contained: data files named by path would
+            // not travel with it.
+            let effective = toml::to_string(&p).map_err(|e| input_err(e.to_string()))?;
+            if let Some(line) = effective.lines().find(|l| l.contains("_csv =")) {
+                return Err(input_err(format!(
+                    "'{}': a vehicle that reads component data from files cannot be exported yet; \
+                     use the bundled data",
+                    line.trim()
+                )));
+            }
+            Some(p)
+        }
+    };
+    capsimo_vehicles::builtin(name, params.as_ref()).map_err(|e| input_err(e.to_string()))
 }

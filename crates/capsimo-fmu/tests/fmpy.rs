@@ -125,3 +125,14 @@ fn fmpy_agrees_with_our_importer() {
         &[("soc_initial", 0.55), ("mass_kg", 1320.0)],
     );
 }
+
+#[test]
+fn fmpy_agrees_on_the_parallel_hev() {
+    let Some(py) = fmpy_python() else {
+        println!("NOTICE: skipped the FMPy comparison: no .venv/bin/python with fmpy (run `bash tests/fmpy/setup.sh`)");
+        return;
+    };
+    let input = "time,speed_ref,slope_ref,wheel_load_force\n\
+                 0,0,0,0\n8,10,0,0\n20,16,0.01,200\n30,16,0,0\n38,4,-0.01,0\n44,0,0,0\n";
+    check_source(&py, "builtin:parallel", input, 50.0, 0.1, &[("soc_initial", 0.6)]);
+}

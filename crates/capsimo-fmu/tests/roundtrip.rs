@@ -183,3 +183,37 @@ fn factory_instances_run_in_parallel_and_agree() {
         .to_string();
     assert!(e.contains("no signal named 'Fw'"), "{e}");
 }
+
+#[test]
+fn exported_parallel_hev_matches_the_builtin_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("parallel.fmu");
+    export_fmu(&ExportOptions {
+        source: "builtin:parallel".into(),
+        vehicle: None,
+        library: locate_library().unwrap(),
+        out: out.clone(),
+    })
+    .unwrap();
+    let fmu = Fmu::open(&out).unwrap();
+    let mut a = fmu.instantiate(&InstanceOptions::default()).unwrap();
+    let mut b = capsimo_vehicles::builtin("parallel", None).unwrap();
+    b.reset().unwrap();
+    let names: Vec<String> = b.signals().iter().map(|s| s.name.clone()).collect();
+    assert_eq!(a.signals().iter().map(|s| s.name.clone()).collect::<Vec<_>>(), names);
+    let vr = a.signal_index("speed_ref").unwrap();
+    for k in 0..400 {
+        let v = 15.0 * (k as f64 * 0.01).sin().abs();
+        a.set(vr, v).unwrap();
+        b.set(vr, v).unwrap();
+        a.step(0.1).unwrap();
+        b.step(0.1).unwrap();
+        for (i, n) in names.iter().enumerate() {
+            assert_eq!(
+                a.get(i).unwrap().to_bits(),
+                b.get(i).unwrap().to_bits(),
+                "{n} at step {k}"
+            );
+        }
+    }
+}
