@@ -195,6 +195,26 @@ impl Fmu {
         &self.shared.signals
     }
 
+    /// The spec of an FMU exported by capsimo (generationTool `capsimo ...`):
+    /// every role whose key is a variable of a suitable causality. None for
+    /// other FMUs, which need a signal map.
+    pub fn default_spec(&self) -> Option<InterfaceSpec> {
+        if !self.shared.md.generation_tool.starts_with("capsimo") {
+            return None;
+        }
+        let roles: Vec<capsimo::model::Role> = capsimo::model::Role::ALL
+            .iter()
+            .copied()
+            .filter(|r| {
+                self.shared
+                    .signals
+                    .iter()
+                    .any(|s| s.name == r.key() && r.accepts(s.causality))
+            })
+            .collect();
+        Some(InterfaceSpec::identity(&roles))
+    }
+
     /// Identity of the FMU: model name and a SHA-256 of the .fmu file.
     pub fn identity(&self) -> ModelIdentity {
         ModelIdentity {
@@ -803,6 +823,13 @@ impl DynamicModel for FmuInstance {
 
     fn signals(&self) -> &[SignalInfo] {
         &self.fmu.shared.signals
+    }
+
+    /// FMUs exported by capsimo name their variables after the roles, so they
+    /// bind every role whose key is a variable of a suitable causality; any
+    /// other FMU needs a signal map.
+    fn default_spec(&self) -> Option<InterfaceSpec> {
+        self.fmu.default_spec()
     }
 
     fn reset(&mut self) -> ModelResult<()> {

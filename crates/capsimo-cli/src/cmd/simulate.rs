@@ -89,7 +89,15 @@ pub fn load_model(model: &str, vehicle: Option<&Path>, solver: Option<&str>, ste
         });
     }
     if model.ends_with(".fmu") {
-        bail!("model '{model}': FMU models are not yet supported by this command (use builtin:conventional or builtin:parallel)");
+        // An FMU: its signal map comes from --map (FMUs exported by capsimo bind their roles themselves).
+        let fmu = capsimo_fmi::Fmu::open(model)?;
+        let m = fmu.instantiate(&capsimo_fmi::InstanceOptions::default())?;
+        let spec = fmu.default_spec().unwrap_or_default();
+        return Ok(LoadedModel {
+            model: Box::new(m),
+            spec,
+            params: None,
+        });
     }
     bail!("unknown model '{model}': use builtin:conventional, builtin:parallel (or an .fmu file where supported)")
 }
