@@ -217,3 +217,76 @@ fn exported_parallel_hev_matches_the_builtin_bit_for_bit() {
         }
     }
 }
+
+#[test]
+fn the_fmu_study_and_its_signal_map_fit_the_exported_fmu() {
+    let studies = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../studies");
+    let study = capsimo::study::Study::load(&studies.join("fmu-parallel.toml")).unwrap();
+    let cfg = study.configurations.iter().find(|c| c.name == "parallel-fmu").unwrap();
+    let map = study.resolve(cfg.signal_map.as_ref().unwrap());
+    let spec = capsimo::model::InterfaceSpec::from_toml(&std::fs::read_to_string(&map).unwrap(), "map").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("parallel.fmu");
+    export_fmu(&ExportOptions {
+        source: "builtin:parallel".into(),
+        vehicle: None,
+        library: locate_library().unwrap(),
+        out: out.clone(),
+    })
+    .unwrap();
+    let fmu = Fmu::open(&out).unwrap();
+    // Every binding resolves, and the map equals what the FMU suggests itself.
+    FmuFactory::new(fmu.clone(), InstanceOptions::default(), spec.clone()).unwrap();
+    assert_eq!(Some(spec), fmu.default_spec());
+}
+
+#[test]
+fn vehicle_parameters_travel_in_the_fmu_resources() {
+    let dir = tempfile::tempdir().unwrap();
+    let vehicle = dir.path().join("heavy.toml");
+    std::fs::write(&vehicle, "[body]\nmass_kg = 1900.0\n").unwrap();
+    let export = |veh: Option<PathBuf>, name: &str| {
+        let out = dir.path().join(name);
+        let s = export_fmu(&ExportOptions {
+            source: "builtin:parallel".into(),
+            vehicle: veh,
+            library: locate_library().unwrap(),
+            out: out.clone(),
+        })
+        .unwrap();
+        (out, s.guid)
+    };
+    let (heavy, g_heavy) = export(Some(vehicle.clone()), "heavy.fmu");
+    let (_, g_default) = export(None, "default.fmu");
+    assert_ne!(g_heavy, g_default, "the GUID follows the parameters");
+    let mut a = Fmu::open(&heavy)
+        .unwrap()
+        .instantiate(&InstanceOptions::default())
+        .unwrap();
+    let base = capsimo_vehicles::VehicleParams::defaults_for("parallel").unwrap();
+    let p = capsimo_vehicles::VehicleParams::from_toml_over("[body]\nmass_kg = 1900.0\n", "heavy.toml", &base).unwrap();
+    let mut b = capsimo_vehicles::builtin("parallel", Some(&p)).unwrap();
+    b.reset().unwrap();
+    let (vr, v) = (
+        a.signal_index("speed_ref").unwrap(),
+        a.signal_index("wheel_speed").unwrap(),
+    );
+    for _ in 0..50 {
+        a.set(vr, 10.0).unwrap();
+        b.set(vr, 10.0).unwrap();
+        a.step(0.1).unwrap();
+        b.step(0.1).unwrap();
+    }
+    assert_eq!(a.get(v).unwrap(), b.get(v).unwrap());
+    // A bad vehicle file is refused at export, naming the file.
+    std::fs::write(&vehicle, "[body]\nmass_kg = -1.0\n").unwrap();
+    let e = export_fmu(&ExportOptions {
+        source: "builtin:parallel".into(),
+        vehicle: Some(vehicle),
+        library: locate_library().unwrap(),
+        out: dir.path().join("bad.fmu"),
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("heavy.toml") && e.contains("mass_kg"), "{e}");
+}
