@@ -7,21 +7,356 @@ fn idx(m: &dyn DynamicModel, name: &str) -> usize {
     m.signal_index(name).unwrap_or_else(|| panic!("no signal {name}"))
 }
 
-/// Drive at constant reference `v` for `t` seconds; returns the model.
-pub(crate) fn cruise(name: &str, v: f64, t: f64) -> Box<dyn DynamicModel> {
-    let mut m = builtin(name, None).unwrap();
-    let sr = idx(m.as_ref(), "speed_ref");
-    m.set(sr, v).unwrap();
+fn get(m: &dyn DynamicModel, name: &str) -> f64 {
+    m.get(idx(m, name)).unwrap()
+}
+
+fn set(m: &mut dyn DynamicModel, name: &str, v: f64) {
+    let i = idx(m, name);
+    m.set(i, v).unwrap();
+}
+
+fn run_for(m: &mut dyn DynamicModel, t: f64) {
     let n = (t / 0.1).round() as usize;
     for _ in 0..n {
         m.step(0.1).unwrap();
     }
+}
+
+/// Drive at constant reference `v` for `t` seconds.
+fn cruise(name: &str, v: f64, t: f64) -> Box<dyn DynamicModel> {
+    let mut m = builtin(name, None).unwrap();
+    set(m.as_mut(), "speed_ref", v);
+    run_for(m.as_mut(), t);
     m
 }
 
+fn balance_rel(m: &dyn DynamicModel) -> f64 {
+    let g = |n: &str| m.signal_index(n).map(|i| m.get(i).unwrap()).unwrap_or(0.0);
+    let e_in = g("energy_fuel") + g("energy_battery");
+    let out: f64 = [
+        "loss_engine",
+        "loss_machine",
+        "loss_battery",
+        "loss_gearbox",
+        "loss_clutch",
+        "loss_brake",
+        "work_aero",
+        "work_rolling",
+        "work_grade",
+        "work_load",
+        "energy_aux",
+        "loss_starter",
+        "kinetic_energy",
+    ]
+    .iter()
+    .map(|n| g(n))
+    .sum();
+    (e_in - out) / e_in
+}
+
 #[test]
-fn conventional_reaches_and_holds_speed() {
-    let m = cruise("conventional", 50.0 / 3.6, 60.0);
-    let v = m.get(idx(m.as_ref(), "wheel_speed")).unwrap();
-    assert!((v - 50.0 / 3.6).abs() < 0.2, "v = {v}");
+fn default_ratios_are_the_saturn_rows_of_the_bundled_table() {
+    let (r, fd) = tables::gear_ratios(GEAR_RATIOS_CSV, "ratios", "ADV_TX_5SPD_SI_SATURN").unwrap();
+    let p = VehicleParams::conventional();
+    assert_eq!(r, p.driveline.gear_ratios);
+    assert_eq!(fd, p.driveline.final_drive);
+}
+
+#[test]
+fn steady_speed_consumption_is_plausible() {
+    // SOURCES: the smaller ADV_SMCAR gives 4.0 / 5.1 / 6.3 l/100 km quasi-statically; the
+    // mid-size body is heavier, so somewhat higher values are expected.
+    for (kmh, lo, hi) in [(50.0, 3.5, 6.5), (90.0, 4.5, 7.5), (120.0, 5.5, 9.5)] {
+        let m = cruise("conventional", kmh / 3.6, 70.0);
+        let v = get(m.as_ref(), "wheel_speed");
+        assert!((v * 3.6 - kmh).abs() < 0.3, "{kmh}: v = {}", v * 3.6);
+        let l100 = get(m.as_ref(), "fuel_flow") / v / 0.749 * 1e5;
+        eprintln!("{kmh} km/h: {l100:.2} l/100 km in gear {}", get(m.as_ref(), "gear"));
+        assert!((lo..hi).contains(&l100), "{kmh} km/h: {l100}");
+        // at steady state the wheel force equals the road load
+        let fw = get(m.as_ref(), "wheel_force");
+        let fr = get(m.as_ref(), "road_load_force");
+        assert!((fw - fr).abs() < 0.02 * fr + 5.0, "F_w {fw} vs road load {fr}");
+    }
+}
+
+#[test]
+fn component_efficiencies_are_below_one() {
+    let p = VehicleParams::parallel();
+    let m = build("parallel", Some(&p)).unwrap();
+    let _ = m;
+    let eng = EngineTables::parse(
+        &Csv::parse(ENGINE_MAP, "e").unwrap(),
+        &Csv::parse(ENGINE_LIM, "l").unwrap(),
+        1.0,
+    )
+    .unwrap();
+    let mut best: f64 = 0.0;
+    for i in 1..60 {
+        let w = 52.36 + i as f64 * 10.0;
+        for j in 1..20 {
+            let t = j as f64 * 8.0;
+            if t > eng.max_torque_nm.eval(w) {
+                continue;
+            }
+            let eta = t * w / (eng.fuel_kg_s.eval(w, t) * 42.6e6);
+            assert!(eta > 0.0 && eta < 0.4, "engine η {eta} at {w} rad/s, {t} N·m");
+            best = best.max(eta);
+        }
+    }
+    assert!(best > 0.3, "peak engine efficiency {best}");
+    let mc = MachineTables::parse(
+        &Csv::parse(MOTOR_MAP, "m").unwrap(),
+        &Csv::parse(MOTOR_LIM, "l").unwrap(),
+        1.0,
+    )
+    .unwrap();
+    for i in 0..90 {
+        let w = i as f64 * 10.0;
+        for j in -20..=30 {
+            let t = j as f64 * 9.0;
+            let loss = mc.loss_w.eval(w, t);
+            assert!(loss >= 0.0, "machine loss {loss} at {w}, {t}");
+            if w > 50.0 && t.abs() > 20.0 && t <= mc.max_torque_nm.eval(w) && t >= mc.min_torque_nm.eval(w) {
+                let p = t * w;
+                let eta = if p > 0.0 { p / (p + loss) } else { (-p - loss) / -p };
+                assert!(eta < 0.975, "machine η {eta} at {w}, {t}");
+            }
+        }
+    }
+    let gb = GearboxTables::parse(&Csv::parse(GEARBOX, "g").unwrap(), 5).unwrap();
+    for g in 0..5 {
+        // below 10 rad/s the source holds placeholder efficiencies of 1 at light load
+        for w in [10.0, 50.0, 150.0] {
+            let (c0, c1) = (gb.c0_nm[g].eval(w), gb.c1[g].eval(w));
+            assert!(c0 >= 0.0 && c1 > 0.0 && c1 < 0.1, "gear {g} at {w}: c0 {c0} c1 {c1}");
+            if w < 50.0 {
+                continue;
+            }
+            // efficiency at 200 N·m output within the SOURCES range 0.78–0.97
+            let eta = 200.0 / (200.0 + c0 + c1 * 200.0);
+            assert!((0.78..0.97).contains(&eta), "gear {} η {eta}", g + 1);
+        }
+    }
+}
+
+#[test]
+fn speed_step_gives_a_real_transient() {
+    let mut m = cruise("conventional", 50.0 / 3.6, 40.0);
+    set(m.as_mut(), "speed_ref", 70.0 / 3.6);
+    let mut trace = String::from("t_s,v_ref_kmh,v_kmh,wheel_force_n,gear,engine_speed_rad_s\n");
+    let mut v = Vec::new();
+    for k in 0..300 {
+        m.step(0.1).unwrap();
+        let vk = get(m.as_ref(), "wheel_speed") * 3.6;
+        v.push(vk);
+        trace += &format!(
+            "{:.1},70,{vk:.3},{:.1},{},{:.1}\n",
+            (k + 1) as f64 * 0.1,
+            get(m.as_ref(), "wheel_force"),
+            get(m.as_ref(), "gear"),
+            get(m.as_ref(), "engine_speed")
+        );
+    }
+    let out = std::env::temp_dir().join("capsimo_step_50_70.csv");
+    std::fs::write(&out, trace).unwrap();
+    // not instantaneous: after 1 s still well below 70 km/h
+    assert!(v[9] < 62.0, "v(1 s) = {}", v[9]);
+    // rising over seconds, settled within 25 s, little overshoot
+    assert!(v[29] > v[9] + 3.0, "v(3 s) = {}", v[29]);
+    let peak = v.iter().cloned().fold(0.0, f64::max);
+    assert!(peak < 72.5, "overshoot to {peak}");
+    let first_in_band = v.iter().position(|x| (x - 70.0).abs() < 0.5).unwrap();
+    assert!(
+        first_in_band > 30,
+        "settled within {} s: too fast to be real",
+        first_in_band as f64 * 0.1
+    );
+    assert!(
+        v[250..].iter().all(|x| (x - 70.0).abs() < 0.5),
+        "not settled after 25 s"
+    );
+}
+
+#[test]
+fn rolls_backwards_when_the_load_exceeds_the_powertrain() {
+    for name in ["conventional", "parallel"] {
+        let mut m = cruise(name, 10.0, 30.0);
+        set(m.as_mut(), "gear_request", 3.0);
+        set(m.as_mut(), "wheel_load_force", 12_000.0);
+        run_for(m.as_mut(), 30.0);
+        let v = get(m.as_ref(), "wheel_speed");
+        assert!(v < -0.5, "{name}: v = {v}");
+        assert!(get(m.as_ref(), "power_limited") == 1.0);
+        assert!(balance_rel(m.as_ref()).abs() < 1e-4);
+    }
+}
+
+#[test]
+fn save_restore_reproduces_the_run() {
+    let mut m = cruise("parallel", 15.0, 20.0);
+    let s = m.save_state().unwrap();
+    set(m.as_mut(), "speed_ref", 25.0);
+    run_for(m.as_mut(), 10.0);
+    let (v1, soc1, t1) = (get(m.as_ref(), "wheel_speed"), get(m.as_ref(), "soc"), m.time());
+    m.restore_state(&s).unwrap();
+    assert!((m.time() - 20.0).abs() < 1e-9);
+    set(m.as_mut(), "speed_ref", 25.0);
+    run_for(m.as_mut(), 10.0);
+    assert_eq!(
+        (v1, soc1, t1),
+        (get(m.as_ref(), "wheel_speed"), get(m.as_ref(), "soc"), m.time())
+    );
+}
+
+#[test]
+fn hev_inputs_do_what_the_tool_needs() {
+    // ice_enable = 0: pure electric, no fuel, engine off
+    let mut m = builtin("parallel", None).unwrap();
+    set(m.as_mut(), "ice_enable", 0.0);
+    set(m.as_mut(), "speed_ref", 25.0);
+    set(m.as_mut(), "gear_request", 4.0);
+    run_for(m.as_mut(), 40.0);
+    assert_eq!(get(m.as_ref(), "ice_on"), 0.0);
+    assert_eq!(get(m.as_ref(), "fuel_flow"), 0.0);
+    assert!((get(m.as_ref(), "wheel_speed") - 25.0).abs() < 0.2);
+    // soc held by the disturbance (paper eq. 11)
+    let sd = get(m.as_ref(), "soc_dot");
+    assert!(sd < 0.0);
+    set(m.as_mut(), "soc_disturbance", -sd);
+    let s0 = get(m.as_ref(), "soc");
+    run_for(m.as_mut(), 5.0);
+    // the residual drift is what soc_dot itself still changes by (the driver is not exactly steady)
+    assert!((get(m.as_ref(), "soc") - s0).abs() < 0.1 * sd.abs() * 5.0);
+    // brakes disabled, negative load: the machine brakes alone (regenerating)
+    set(m.as_mut(), "soc_disturbance", 0.0);
+    set(m.as_mut(), "brake_enable", 0.0);
+    set(m.as_mut(), "wheel_load_force", -1500.0);
+    run_for(m.as_mut(), 20.0);
+    assert_eq!(get(m.as_ref(), "brake_force"), 0.0);
+    assert!(get(m.as_ref(), "machine_torque") < 0.0);
+    assert!(get(m.as_ref(), "soc_dot") > 0.0);
+    assert_eq!(get(m.as_ref(), "brakes_available"), 0.0);
+
+    // em_enable = 0: engine only, the machine gives nothing
+    let mut m = builtin("parallel", None).unwrap();
+    set(m.as_mut(), "em_enable", 0.0);
+    set(m.as_mut(), "speed_ref", 20.0);
+    run_for(m.as_mut(), 40.0);
+    assert_eq!(get(m.as_ref(), "ice_on"), 1.0);
+    assert_eq!(get(m.as_ref(), "em_on"), 0.0);
+    assert_eq!(get(m.as_ref(), "machine_torque"), 0.0);
+    assert!(get(m.as_ref(), "fuel_flow") > 0.0);
+    assert!((get(m.as_ref(), "wheel_speed") - 20.0).abs() < 0.2);
+
+    // split command: the machine delivers the commanded wheel force, the engine the rest
+    let mut m = builtin("parallel", None).unwrap();
+    set(m.as_mut(), "speed_ref", 20.0);
+    set(m.as_mut(), "split_command_enable", 1.0);
+    set(m.as_mut(), "split_em_force", 150.0);
+    run_for(m.as_mut(), 40.0);
+    let gear = get(m.as_ref(), "gear") as usize;
+    let k = [3.25, 1.81, 1.21, 0.86, 0.64][gear - 1] * 4.06 / 0.282;
+    let f_em = get(m.as_ref(), "machine_torque") * k;
+    assert!(
+        (f_em - 150.0).abs() < 1.0,
+        "machine wheel force {f_em}, clutch {}, soc {}",
+        get(m.as_ref(), "clutch_state"),
+        get(m.as_ref(), "soc")
+    );
+    assert_eq!(get(m.as_ref(), "ice_on"), 1.0);
+    assert!((get(m.as_ref(), "wheel_speed") - 20.0).abs() < 0.2);
+}
+
+#[test]
+fn bad_inputs_are_errors() {
+    let mut m = builtin("conventional", None).unwrap();
+    let g = idx(m.as_ref(), "gear_request");
+    assert!(m.set(g, 7.0).unwrap_err().0.contains("gear_request"));
+    assert!(m.set(g, 1.5).is_err());
+    let be = idx(m.as_ref(), "brake_enable");
+    assert!(m.set(be, 0.5).unwrap_err().0.contains("brake_enable"));
+    let ws = idx(m.as_ref(), "wheel_speed");
+    assert!(m.set(ws, 1.0).unwrap_err().0.contains("wheel_speed"));
+    let sr = idx(m.as_ref(), "speed_ref");
+    assert!(m.set(sr, f64::NAN).is_err());
+    assert!(m.step(0.0).is_err());
+    assert!(m.get(10_000).is_err());
+    assert!(
+        m.signal_index("soc").is_none(),
+        "the conventional car has no electric roles"
+    );
+    assert!(matches!(builtin("series", None), Err(Error::UnknownModel(_))));
+    let mut p = VehicleParams::conventional();
+    p.body.mass_kg = -1.0;
+    let e = builtin("conventional", Some(&p)).err().unwrap().to_string();
+    assert!(e.contains("body.mass_kg"), "{e}");
+    let e = builtin("conventional", Some(&VehicleParams::parallel()))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("machine"), "{e}");
+}
+
+#[test]
+fn identity_fingerprints_the_parameters() {
+    let a = builtin("parallel", None).unwrap().identity();
+    let b = builtin("parallel", None).unwrap().identity();
+    assert_eq!(a, b);
+    let mut p = VehicleParams::parallel();
+    p.battery.as_mut().unwrap().cells_series = 84;
+    let c = builtin("parallel", Some(&p)).unwrap().identity();
+    assert_ne!(a.fingerprint, c.fingerprint);
+    assert_eq!(c.name, "builtin:parallel");
+}
+
+#[test]
+fn default_spec_binds_all_roles_the_requirements_need() {
+    use capsimo::model::{check_requirements, Powertrain};
+    for (name, pt) in [
+        ("conventional", Powertrain::Conventional),
+        ("parallel", Powertrain::Parallel),
+    ] {
+        let m = builtin(name, None).unwrap();
+        let spec = m.default_spec().unwrap();
+        let rep = check_requirements(pt, name, m.signals(), &spec);
+        assert!(rep.ok, "{rep:?}");
+        assert!(rep.requirements.iter().all(|r| r.met), "{rep:?}");
+    }
+}
+
+#[test]
+fn dopri_agrees_with_rk4() {
+    let mut res = Vec::new();
+    for solver in [params::SolverKind::Rk4, params::SolverKind::Dopri] {
+        let mut p = VehicleParams::parallel();
+        p.solver.method = solver;
+        let mut m = builtin("parallel", Some(&p)).unwrap();
+        for k in 0..600 {
+            // a small urban pattern: accelerate, cruise, brake, stand
+            let t = k as f64 * 0.1;
+            let v = if t < 10.0 {
+                t * 1.2
+            } else if t < 35.0 {
+                12.0
+            } else if t < 45.0 {
+                12.0 - (t - 35.0) * 1.2
+            } else {
+                0.0
+            };
+            set(m.as_mut(), "speed_ref", v);
+            m.step(0.1).unwrap();
+        }
+        assert!(balance_rel(m.as_ref()).abs() < 1e-4);
+        res.push((
+            get(m.as_ref(), "fuel_mass"),
+            get(m.as_ref(), "soc"),
+            get(m.as_ref(), "distance"),
+        ));
+    }
+    let (a, b) = (res[0], res[1]);
+    assert!((a.2 - b.2).abs() < 0.005 * a.2, "{a:?} {b:?}");
+    assert!((a.1 - b.1).abs() < 2e-3, "{a:?} {b:?}");
+    assert!((a.0 - b.0).abs() < 0.05 * a.0.max(1e-3), "{a:?} {b:?}");
 }

@@ -573,13 +573,13 @@ impl Vehicle {
                 let w_tgt = if w_in >= self.w_idle { w_in } else { w_tgt };
                 te_cmd = t_cl + t_aux + K_GOV * (w_tgt - we);
                 if hev_em {
-                    tm = t_in_req - t_cl;
+                    tm = if own { t_in_req - t_cl } else { inp.split_f * r / ig };
                 }
             }
             Clutch::Open => {
                 te_cmd = t_aux + K_GOV * (self.w_idle - we);
                 if hev_em {
-                    tm = t_in_req;
+                    tm = if own { t_in_req } else { inp.split_f * r / ig };
                 }
             }
         }
@@ -658,7 +658,8 @@ impl Vehicle {
         let f_pt = (t_out_nom - sw * l_gb) / r;
         let f_brk_max = if inp.brk_en { 1.0 * self.m * G } else { 0.0 };
         let mut f_brk = if f_dem < f_pt { (f_pt - f_dem).max(0.0) } else { 0.0 };
-        if f_dem > 0.0 {
+        if f_dem > 0.0 && own {
+            // a replayed split may command more machine force than wanted: brakes take the excess
             f_brk = 0.0;
         }
         if stopping && v.abs() < 0.3 {
