@@ -1,6 +1,7 @@
 //! The importer against a third-party-style FMU written in C (tests/fixtures/faulty.c,
 //! compiled here with the system C compiler): variable types, logging, state
 //! serialization, and every fault the importer must turn into a clear error.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
 
 use capsimo::model::{DynamicModel, InterfaceSpec, ModelFactory};
 use capsimo_fmi::archive::{write, Entry};

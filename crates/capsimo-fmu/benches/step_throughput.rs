@@ -1,6 +1,7 @@
 //! Step throughput of the built-in parallel HEV: directly, as an exported FMU
 //! through the in-process importer, and through the out-of-process worker.
 //! 100 communication steps of 0.1 s along a speed ramp per iteration.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
 
 use capsimo::model::DynamicModel;
 use capsimo_fmi::export::{export_fmu, locate_library, ExportOptions};

@@ -2,6 +2,7 @@
 //! importer with the same step and inputs, agree to 1e-9 relative on every
 //! output. Needs `.venv/bin/python` with FMPy (`bash tests/fmpy/setup.sh`);
 //! without it the test prints a notice and passes.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
 
 use capsimo::model::DynamicModel;
 use capsimo_fmi::export::{export_fmu, locate_library, ExportOptions};
@@ -101,8 +102,7 @@ fn check_source(py: &Path, source: &str, input_csv: &str, stop: f64, step: f64, 
     let ours = simulate(&mut m, Some((&table, &sigs, &modes)), &record, stop, step).unwrap();
     let worst = compare(&ours, &theirs);
     println!(
-        "{source}: capsimo importer vs FMPy {}: {} rows x {} outputs, worst relative difference {worst:e}",
-        "0.3.32",
+        "{source}: capsimo importer vs FMPy: {} rows x {} outputs, worst relative difference {worst:e}",
         ours.rows.len(),
         ours.names.len()
     );

@@ -1,5 +1,6 @@
 //! Export the reference model as an FMU with this crate's shared library,
 //! import it again and check it behaves exactly like the model itself.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
 
 use capsimo::model::DynamicModel;
 use capsimo_fmi::export::{export_fmu, locate_library, ExportOptions};

@@ -5,7 +5,7 @@ use capsimo::model::{Causality, DynamicModel};
 use capsimo_fmi::simulate::{simulate, InputTable, Interpolation};
 use capsimo_fmi::worker::{parse_starts, WorkerCommand, WorkerInstance};
 use capsimo_fmi::{read_description, Fmu, InstanceOptions, VarType, Variability};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Arguments of `capsimo fmu`.
 #[derive(clap::Args)]
@@ -106,7 +106,7 @@ fn yes(b: bool) -> &'static str {
     }
 }
 
-fn info(path: &PathBuf) -> Result<()> {
+fn info(path: &Path) -> Result<()> {
     let md = read_description(path)?;
     let entries = capsimo_fmi::archive::list(path)?;
     println!("model        {}", md.model_name);
@@ -190,12 +190,12 @@ fn info(path: &PathBuf) -> Result<()> {
 
 #[allow(clippy::too_many_arguments)]
 fn run_simulate(
-    path: &PathBuf,
+    path: &Path,
     stop_time: f64,
     step: f64,
     input: Option<PathBuf>,
     starts: &[String],
-    output: &PathBuf,
+    output: &Path,
     all: bool,
     isolated: bool,
 ) -> Result<()> {
@@ -277,7 +277,7 @@ fn run_simulate(
     Ok(())
 }
 
-fn export(source: &str, output: &PathBuf, vehicle: Option<PathBuf>, library: Option<PathBuf>) -> Result<()> {
+fn export(source: &str, output: &Path, vehicle: Option<PathBuf>, library: Option<PathBuf>) -> Result<()> {
     let library = match library {
         Some(l) => l,
         None => capsimo_fmi::export::locate_library().with_context(|| {
@@ -292,7 +292,7 @@ fn export(source: &str, output: &PathBuf, vehicle: Option<PathBuf>, library: Opt
         source: source.to_string(),
         vehicle,
         library,
-        out: output.clone(),
+        out: output.to_path_buf(),
     })?;
     println!(
         "wrote {} (modelIdentifier {}, GUID {}, {} variables)",
