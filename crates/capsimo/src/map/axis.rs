@@ -29,6 +29,10 @@ pub struct Axis {
     unit: String,
     values: Vec<f64>,
     discrete: bool,
+    /// `(first value, 1/step)` when the breakpoints are (nearly) uniform: a
+    /// first guess of the cell by arithmetic, corrected against `values`, so
+    /// it only changes speed, never the answer.
+    uniform: Option<(f64, f64)>,
 }
 
 /// Serialized form of an [`Axis`]; conversion validates.
@@ -94,6 +98,26 @@ pub(crate) fn check_unit(what: &str, unit: &str) -> Result<()> {
     Ok(())
 }
 
+/// `(v0, 1/step)` if `values` are uniformly spaced to within round-off.
+fn uniform_hint(values: &[f64]) -> Option<(f64, f64)> {
+    let n = values.len();
+    if n < 3 {
+        return None;
+    }
+    let v0 = values[0];
+    let step = (values[n - 1] - v0) / (n - 1) as f64;
+    let tol = 1e-9 * step;
+    let uniform = values
+        .iter()
+        .enumerate()
+        .all(|(i, &v)| (v - (v0 + i as f64 * step)).abs() <= tol);
+    if uniform && step > 0.0 {
+        Some((v0, 1.0 / step))
+    } else {
+        None
+    }
+}
+
 impl Axis {
     /// An axis with the given breakpoints (see the type's invariants).
     pub fn new(name: impl Into<String>, unit: impl Into<String>, values: Vec<f64>, discrete: bool) -> Result<Self> {
@@ -125,11 +149,13 @@ impl Axis {
                 ));
             }
         }
+        let uniform = uniform_hint(&values);
         Ok(Axis {
             name,
             unit,
             values,
             discrete,
+            uniform,
         })
     }
 
@@ -221,8 +247,21 @@ impl Axis {
         if x.is_nan() || x < v[0] || x > v[n - 1] {
             return None;
         }
-        // Number of breakpoints ≤ x, minus one: the cell's lower index.
-        let i = v.partition_point(|&b| b <= x) - 1;
+        // The cell's lower index: number of breakpoints ≤ x, minus one.
+        let i = match self.uniform {
+            Some((v0, inv_step)) => {
+                // Guess by arithmetic, then correct against the breakpoints.
+                let mut i = (((x - v0) * inv_step) as usize).min(n - 1);
+                while i > 0 && v[i] > x {
+                    i -= 1;
+                }
+                while i + 1 < n && v[i + 1] <= x {
+                    i += 1;
+                }
+                i
+            }
+            None => v.partition_point(|&b| b <= x) - 1,
+        };
         if i == n - 1 || v[i] == x {
             return Some((i, 0.0));
         }
@@ -289,6 +328,39 @@ mod tests {
         assert_eq!(a.locate_clamped(7.0), Some((2, 0.0)));
         assert_eq!(a.locate_clamped(-7.0), Some((0, 0.0)));
         assert_eq!(a.locate_clamped(f64::NAN), None);
+    }
+
+    /// The arithmetic first guess on uniform axes gives exactly the answer of
+    /// the binary search, including at and next to every breakpoint.
+    #[test]
+    fn uniform_fast_path_agrees_with_binary_search() {
+        let a = Axis::regular("f_w", "N", -5000.0, 0.1, 1001).unwrap();
+        assert!(a.uniform.is_some());
+        let reference = |x: f64| {
+            let v = a.values();
+            let i = v.partition_point(|&b| b <= x) - 1;
+            if i == v.len() - 1 || v[i] == x {
+                (i, 0.0)
+            } else {
+                (i, (x - v[i]) / (v[i + 1] - v[i]))
+            }
+        };
+        for (i, &b) in a.values().iter().enumerate() {
+            for x in [
+                b,
+                f64::from_bits(b.to_bits() + 1),
+                f64::from_bits(b.to_bits() - 1),
+                b + 0.05,
+            ] {
+                if x < a.min() || x > a.max() {
+                    continue;
+                }
+                assert_eq!(a.locate(x), Some(reference(x)), "x = {x:e} near breakpoint {i}");
+            }
+        }
+        let irregular = Axis::new("x", "-", vec![0.0, 1.0, 1.5, 4.0], false).unwrap();
+        assert!(irregular.uniform.is_none());
+        assert_eq!(irregular.locate(1.25), Some((1, 0.5)));
     }
 
     #[test]
