@@ -92,7 +92,7 @@ pub fn gears_used(stages: &[Stage], runs: &[&Run]) -> Vec<u32> {
 pub fn ice_map(fuel: &dyn FuelMap, gear: u32, v_max: f64, runs: &[(&str, &[Stage], &Run)]) -> Figure {
     let mut f = Figure::new(
         &format!("ice-map-gear{gear}"),
-        &format!("ICE operating points over the ICE efficiency map, gear {gear}"),
+        &format!("ICE operating points on the efficiency map, gear {gear}"),
         "wheel speed v_w [m/s]",
         "engine force at the wheels F_ICE [N]",
     );
@@ -125,7 +125,7 @@ pub fn ice_map(fuel: &dyn FuelMap, gear: u32, v_max: f64, runs: &[(&str, &[Stage
         z,
         label: "η_ICE".into(),
     });
-    let marks = [Rgb(255, 255, 255), Rgb(230, 30, 30), Rgb(0, 0, 0)];
+    let marks = [Rgb(230, 30, 30), Rgb(0, 0, 0), Rgb(255, 255, 255)];
     for (i, (name, stages, r)) in runs.iter().enumerate() {
         let (mut x, mut y) = (Vec::new(), Vec::new());
         for (s, sp) in stages.iter().zip(&r.split) {
@@ -149,7 +149,8 @@ pub fn ice_map(fuel: &dyn FuelMap, gear: u32, v_max: f64, runs: &[(&str, &[Stage
 }
 
 /// Histogram of the time the engine runs at each efficiency, per run.
-pub fn ice_histogram(fuel: &dyn FuelMap, runs: &[(&str, &[Stage], &Run)]) -> Figure {
+/// Each run comes with its own f_ICE.
+pub fn ice_histogram(runs: &[(&str, &dyn FuelMap, &[Stage], &Run)]) -> Figure {
     let mut f = Figure::new(
         "ice-histogram",
         "Time share of the ICE operating points by efficiency",
@@ -160,11 +161,11 @@ pub fn ice_histogram(fuel: &dyn FuelMap, runs: &[(&str, &[Stage], &Run)]) -> Fig
     let (lo, hi) = (0.0, 0.40);
     let edges: Vec<f64> = (0..=nb).map(|i| lo + (hi - lo) * i as f64 / nb as f64).collect();
     let mut groups = Vec::new();
-    for (name, stages, r) in runs {
+    for (name, fuel, stages, r) in runs {
         let mut h = vec![0.0; nb];
         let mut total = 0.0;
         for (s, sp) in stages.iter().zip(&r.split) {
-            let e = efficiency(fuel, s.gear, s.v_mps, sp.f_ice_n);
+            let e = efficiency(*fuel, s.gear, s.v_mps, sp.f_ice_n);
             if e.is_finite() {
                 let b = (((e - lo) / (hi - lo) * nb as f64).floor().max(0.0) as usize).min(nb - 1);
                 h[b] += s.dt_s;
@@ -244,7 +245,7 @@ mod tests {
         let (run, _) = simulate_conventional(&stages, &fuel, 0.0).unwrap();
         let fig = ice_map(&fuel, 1, 20.0, &[("conv", &stages, &run)]);
         assert_eq!(fig.series[0].x.len(), 4);
-        let h = ice_histogram(&fuel, &[("conv", &stages, &run)]);
+        let h = ice_histogram(&[("conv", &fuel, &stages, &run)]);
         let b = h.bars.unwrap();
         let total: f64 = b.groups[0].1.iter().sum();
         assert!((total - 100.0).abs() < 1e-9);

@@ -282,7 +282,7 @@ pub fn draw(fig: &Figure, c: &mut dyn Canvas) {
             let yy = b - (v - z0) / (z1 - z0) * (b - t);
             c.text(cx + 20.0, yy + 4.0, &fmt_tick(v), 11.0, Anchor::Start, false, INK);
         }
-        c.text(cx + 8.0, t - 8.0, &hm.label, 11.0, Anchor::Middle, false, INK);
+        c.text(cx + 8.0, b + 17.0, &hm.label, 11.0, Anchor::Middle, false, INK);
     }
 
     // Grid and ticks.
@@ -347,7 +347,7 @@ pub fn draw(fig: &Figure, c: &mut dyn Canvas) {
                 continue;
             }
             match s.style {
-                Style::Points => c.dot(px(x), py(y), 2.2, col),
+                Style::Points => c.dot(px(x), py(y), 2.8, col),
                 Style::Step => {
                     if let Some(&(_, py_prev)) = seg.last() {
                         seg.push((px(x), py_prev));

@@ -9,6 +9,9 @@ use crate::quasistatic::{Stage, Trace};
 use crate::sim::CycleRun;
 use crate::{Error, Result};
 
+/// Negative wheel speeds down to this [m/s] are read as standstill.
+pub const ROLLBACK_TOL_MPS: f64 = 0.1;
+
 /// A recorded dynamic run as a trace (gear, soc and fuel flow included).
 /// Needs the `gear` role to have been bound during the run.
 pub fn trace_from_run(run: &CycleRun, name: &str) -> Result<Trace> {
@@ -23,10 +26,17 @@ pub fn trace_from_run(run: &CycleRun, name: &str) -> Result<Trace> {
         }
         gear.push(g.round() as u32);
     }
+    // A model that stops may roll back by a few mm/s before its brakes hold;
+    // the quasi-static model drives forwards only, so that is read as standstill.
+    let v_w_mps = run
+        .v_w_mps
+        .iter()
+        .map(|&v| if (-ROLLBACK_TOL_MPS..0.0).contains(&v) { 0.0 } else { v })
+        .collect();
     let t = Trace {
         name: name.to_string(),
         time_s: run.time_s.clone(),
-        v_w_mps: run.v_w_mps.clone(),
+        v_w_mps,
         f_w_n: run.f_w_n.clone(),
         gear,
         fuel_kg_s: Some(run.fuel_flow_kg_s.clone()),
@@ -39,7 +49,7 @@ pub fn trace_from_run(run: &CycleRun, name: &str) -> Result<Trace> {
 /// Replays a split (one EM force per stage, engine enabled where the optimum
 /// runs it) in the dynamic model over `cycle`: the model's driver follows the
 /// cycle as in [`crate::sim::run_cycle`], but its own split controller is
-/// replaced by the command. Returns the recorded run.
+/// replaced by the command (see the rules in the body). Returns the recorded run.
 pub fn replay_split(
     model: &mut BoundModel,
     cycle: &DriveCycle,
@@ -106,10 +116,18 @@ pub fn replay_split(
         let k = stages.partition_point(|s| s.t_s <= t + 1e-9);
         k.saturating_sub(1).min(stages.len() - 1)
     };
+    // Engine on: the EM force is commanded and the engine makes up the rest of
+    // whatever the driver asks. Pure electric driving: the engine is held off
+    // and the model's own split lets the EM follow the driver, since a fixed
+    // EM force would leave the driver's corrections to nobody. Braking and
+    // standstill: the (regenerating) EM force is commanded, the engine off.
     let command = |model: &mut BoundModel, t: f64| -> Result<()> {
         let k = stage_at(t);
+        let engine_on = f_ice_n[k] > 0.0;
+        let electric = !engine_on && stages[k].f_w_n > 0.0 && !stages[k].standstill();
+        model.set(Role::SplitCommandEnable, if electric { 0.0 } else { 1.0 })?;
         model.set(Role::SplitEmForce, f_em_n[k])?;
-        model.set(Role::IceEnable, if f_ice_n[k] > 0.0 { 1.0 } else { 0.0 })?;
+        model.set(Role::IceEnable, if engine_on { 1.0 } else { 0.0 })?;
         Ok(())
     };
     let v0 = cycle.speed_at(t0);
