@@ -329,4 +329,71 @@ mod tests {
         let m = GridMap::new(g, vec![OutputInfo::new("capsimo_x", "-")]).unwrap();
         assert!(data_var_names(&m).unwrap_err().to_string().contains("reserved"));
     }
+
+    /// Odd shapes survive every container: a 1-D map (MATLAB stores n×1), a
+    /// map whose last axis has one breakpoint (MATLAB drops that trailing
+    /// singleton dimension when it re-saves), and a single-gear map.
+    #[test]
+    fn degenerate_shapes_round_trip_through_every_format() {
+        use crate::map::native::tests::assert_bit_identical;
+        use crate::map::{read_mat_bytes, read_npz_bytes, write_mat_bytes, write_npz_bytes, MapMeta};
+        let shapes: Vec<Vec<Axis>> = vec![
+            vec![Axis::regular("v_w", "m/s", 0.0, 0.5, 4).unwrap()],
+            vec![
+                Axis::regular("v_w", "m/s", 0.0, 0.5, 3).unwrap(),
+                Axis::new("soc", "-", vec![0.5], false).unwrap(),
+            ],
+            vec![
+                Axis::discrete("gear", "-", vec![3.0]).unwrap(),
+                Axis::regular("v_w", "m/s", 0.0, 0.5, 2).unwrap(),
+                Axis::regular("f_w", "N", 0.0, 50.0, 3).unwrap(),
+            ],
+        ];
+        for axes in shapes {
+            let g = Grid::new(axes).unwrap();
+            let data: Vec<f64> = (0..g.len())
+                .map(|i| if i == 1 { f64::NAN } else { i as f64 / 3.0 })
+                .collect();
+            let m = GridMap::from_data(g, vec![OutputInfo::new("y", "-")], data).unwrap();
+            let q = QuasiStaticMap::new(MapMeta::new("f_x", None, "test"), m);
+            let a = read_mat_bytes(&write_mat_bytes(&q).unwrap(), Path::new("a.mat")).unwrap();
+            assert_bit_identical(&q.map, &a.map);
+            let b = read_npz_bytes(&write_npz_bytes(&q).unwrap(), Path::new("a.npz")).unwrap();
+            assert_bit_identical(&q.map, &b.map);
+            // As MATLAB re-saves it: trailing singleton dimensions dropped.
+            let mut vars: BTreeMap<String, Var> = to_vars(&q).unwrap().into_iter().collect();
+            if let Some(Var::Num { shape, .. }) = vars.get_mut("y") {
+                while shape.len() > 2 && shape.last() == Some(&1) {
+                    shape.pop();
+                }
+            }
+            let c = from_vars(&vars, Path::new("resaved.mat")).unwrap();
+            assert_bit_identical(&q.map, &c.map);
+        }
+    }
+
+    #[test]
+    fn wrong_output_shape_is_reported() {
+        let g = Grid::new(vec![
+            Axis::regular("a", "-", 0.0, 1.0, 2).unwrap(),
+            Axis::regular("b", "-", 0.0, 1.0, 3).unwrap(),
+        ])
+        .unwrap();
+        let m = GridMap::new(g, vec![OutputInfo::new("y", "-")]).unwrap();
+        let q = QuasiStaticMap::new(crate::map::MapMeta::new("f_x", None, "test"), m);
+        let mut vars: BTreeMap<String, Var> = to_vars(&q).unwrap().into_iter().collect();
+        vars.insert(
+            "y".into(),
+            Var::Num {
+                shape: vec![3, 2],
+                data: vec![0.0; 6],
+            },
+        );
+        let e = from_vars(&vars, Path::new("w.mat")).unwrap_err().to_string();
+        assert!(e.contains("w.mat") && e.contains("'y'") && e.contains("[3, 2]"), "{e}");
+        let mut vars: BTreeMap<String, Var> = to_vars(&q).unwrap().into_iter().collect();
+        vars.remove("capsimo_meta");
+        let e = from_vars(&vars, Path::new("w.mat")).unwrap_err().to_string();
+        assert!(e.contains("missing"), "{e}");
+    }
 }
