@@ -315,6 +315,28 @@ impl OutputInfo {
 /// weight are not needed: a query exactly on a breakpoint at the edge of the
 /// region is defined even if the next breakpoint is outside it.
 /// The `_clamped` variants clamp continuous coordinates to the axis range first.
+///
+/// ```
+/// use capsimo::map::{names, Axis, Grid, GridMap, OutputInfo};
+/// let grid = Grid::new(vec![
+///     Axis::discrete(names::GEAR, "-", vec![1.0, 2.0])?,
+///     Axis::regular(names::SPEED, "m/s", 0.0, 1.0, 3)?,
+///     Axis::regular(names::FORCE, "N", 0.0, 50.0, 3)?,
+/// ])?;
+/// let mut f_ice = GridMap::new(grid, vec![OutputInfo::new(names::MDOT_F, "kg/s")])?;
+/// let mut x = [0.0; 3];
+/// for p in 0..f_ice.grid().len() {
+///     f_ice.grid().coords(p, &mut x);
+///     if x[2] < 100.0 {
+///         f_ice.set_at(p, 0, 1e-4 + 1e-6 * x[1] * x[2])?; // 100 N is outside the region
+///     }
+/// }
+/// let v = f_ice.interp(0, &[2.0, 1.5, 25.0]).unwrap();
+/// assert!((v - (1e-4 + 1e-6 * 1.5 * 25.0)).abs() < 1e-15);
+/// assert_eq!(f_ice.interp(0, &[2.0, 1.5, 75.0]), None); // needs the NaN at 100 N
+/// assert_eq!(f_ice.interp(0, &[1.5, 1.0, 25.0]), None); // gear is never interpolated
+/// # Ok::<(), capsimo::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct GridMap {
     grid: Grid,

@@ -195,6 +195,23 @@ fn check_h(h_s: f64) -> Result<()> {
 /// The T-test variant of Section 3.5 over `n` observed signals (see the module
 /// docs). Pure: it sees only the samples pushed into it; allocation-free after
 /// construction.
+///
+/// ```
+/// use capsimo::simplify::steady::{SteadyParams, SteadyStateDetector};
+/// // z = [fuel flow kg/s, speed m/s, wheel force N], sampled every h = 0.1 s.
+/// let mut det = SteadyStateDetector::new(3, 0.1, &SteadyParams::default())?;
+/// let mut fired_at = None;
+/// for k in 0..1000 {
+///     let t = k as f64 * 0.1;
+///     let v = 20.0 * (1.0 - (-t / 2.0).exp()); // first-order approach to 20 m/s
+///     if det.push(&[1e-3, v, 300.0]) {
+///         fired_at = Some(t);
+///         break;
+///     }
+/// }
+/// assert!(fired_at.unwrap() > 10.0 && det.beta() <= 1e-3);
+/// # Ok::<(), capsimo::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct SteadyStateDetector {
     n: usize,
