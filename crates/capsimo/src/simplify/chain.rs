@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 /// Time constant of the soc correction added to ν = −d soc/dt [s]: it pulls
 /// soc back to its level (and moves it there at the start of a chain).
-const SOC_HOLD_TAU_S: f64 = 1.0;
+pub(crate) const SOC_HOLD_TAU_S: f64 = 1.0;
 /// soc must be this close to its level before a point may count as settled.
 const SOC_HOLD_TOL: f64 = 1e-4;
 /// Force corrections of F_load per point before giving up on landing exactly.
@@ -29,6 +29,8 @@ const FORCE_ACCEPT_FRACTION: f64 = 0.1;
 /// the speed exactly unless the powertrain saturates, so a larger miss means
 /// the point is outside (stricter than the paper's half step, same reason).
 const SPEED_ACCEPT_FRACTION: f64 = 0.1;
+/// A chain gives up after unsettled points spanning this much force in a row [N].
+const UNSETTLED_SPAN_TO_STOP_N: f64 = 2000.0;
 /// Consecutive unreachable speeds (after a reachable one) that end a chain.
 const UNREACHABLE_SPEEDS_TO_STOP: usize = 2;
 
@@ -74,8 +76,8 @@ pub struct ChainResult {
 enum Settle {
     /// Detector fired (or fixed time elapsed): values at that instant.
     Steady { v: f64, f: f64, y: f64, elapsed_s: f64 },
-    /// Cap reached without settling; the last values.
-    Unsettled { v: f64, f: f64 },
+    /// Cap reached without settling and without leaving the region.
+    Unsettled,
     /// Moved backwards or left the speed reference: outside the region.
     Outside,
 }
@@ -258,6 +260,7 @@ impl<'a> ChainRunner<'a> {
         let land_tol = FORCE_LAND_FRACTION * grid.force_step_n;
         let mut road_est = f_road;
         let mut last = None;
+        let mut unsettled_run = 0usize;
         for fi in forces {
             let p = grid.index(chain.gear_index, vi, fi, chain.soc_index);
             match prior.map(|pr| pr[p]).unwrap_or(Prior::Unknown) {
@@ -278,14 +281,18 @@ impl<'a> ChainRunner<'a> {
             for _ in 0..MAX_FORCE_CORRECTIONS {
                 match self.settle(v_ref, f_load, true)? {
                     Settle::Outside => break,
-                    Settle::Unsettled { v, f } => {
-                        unsettled = (v - v_ref).abs() <= SPEED_ACCEPT_FRACTION * grid.speed_step_mps
-                            && (f - f_grid).abs() <= FORCE_ACCEPT_FRACTION * grid.force_step_n;
+                    // The cap was reached without leaving the region (no backwards
+                    // motion, speed kept within the abort band): a limit cycle or a
+                    // slow drift, e.g. an engine toggling fuel cut at a small negative
+                    // load. Reported and left NaN; points beyond may still settle.
+                    Settle::Unsettled => {
+                        unsettled = true;
                         break;
                     }
                     Settle::Steady { v, f, y, elapsed_s } => {
                         settle_s = f64::max(settle_s, elapsed_s);
                         if (v - v_ref).abs() > SPEED_ACCEPT_FRACTION * grid.speed_step_mps {
+                            accepted = None;
                             break;
                         }
                         road_est = f - f_load;
@@ -299,14 +306,23 @@ impl<'a> ChainRunner<'a> {
                 }
             }
             match accepted {
-                Some((y, err)) if err.abs() <= FORCE_ACCEPT_FRACTION * grid.force_step_n => {
+                Some((y, err)) if !unsettled && err.abs() <= FORCE_ACCEPT_FRACTION * grid.force_step_n => {
+                    unsettled_run = 0;
                     out.points.push((p, y));
                     out.max_settle_s = out.max_settle_s.max(settle_s);
                     last = Some(fi);
                 }
                 // Within the references but never steady: reported and left NaN;
                 // the chain goes on, but the limits end at the last accepted point.
-                _ if unsettled => out.unsettled.push(p),
+                _ if unsettled => {
+                    out.unsettled.push(p);
+                    unsettled_run += 1;
+                    if unsettled_run as f64 * grid.force_step_n >= UNSETTLED_SPAN_TO_STOP_N {
+                        out.tests += 1;
+                        break;
+                    }
+                    continue;
+                }
                 _ => {
                     out.tests += 1;
                     break;
@@ -335,7 +351,6 @@ impl<'a> ChainRunner<'a> {
             StopRule::Detector => None,
         };
         let cap = fixed_steps.unwrap_or(self.steps_cap);
-        let (mut v, mut f) = (f64::NAN, f64::NAN);
         for k in 1..=cap {
             let mut soc_ok = true;
             if self.hold_soc && self.soc_level.is_finite() {
@@ -347,8 +362,8 @@ impl<'a> ChainRunner<'a> {
             }
             m.step(dt)?;
             self.simulated_s += dt;
-            v = m.get(Role::WheelSpeed)?;
-            f = m.get(Role::WheelForce)?;
+            let v = m.get(Role::WheelSpeed)?;
+            let f = m.get(Role::WheelForce)?;
             let y = match grid.kind {
                 MapKind::Ice => m.get(Role::FuelFlow)?,
                 MapKind::Em => m.get(Role::SocDot)?,
@@ -375,7 +390,7 @@ impl<'a> ChainRunner<'a> {
                 });
             }
         }
-        Ok(Settle::Unsettled { v, f })
+        Ok(Settle::Unsettled)
     }
 }
 

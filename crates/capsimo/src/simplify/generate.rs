@@ -207,7 +207,13 @@ fn resolve_gears(job: &Job<'_>) -> Result<Vec<u32>> {
     let mut gears = Vec::new();
     for k in 1..=MAX_GEAR_PROBE {
         m.reset()?;
-        m.set(Role::GearRequest, f64::from(k))?;
+        // A model may refuse a gear it does not have instead of ignoring it.
+        if let Err(e) = m.set(Role::GearRequest, f64::from(k)) {
+            if gears.is_empty() {
+                return Err(e);
+            }
+            break;
+        }
         m.step(job.settings.comm_step_s)?;
         if m.get(Role::Gear)?.round() != f64::from(k) {
             break;
@@ -282,7 +288,9 @@ fn generate_map(
             Some(c) => {
                 observer.phase(&format!("{kind} round {round}: validating on cycle '{}'", c.name));
                 let mut m = new_bound(job.factory)?;
-                Some(validate_map(&mut m, &qs, kind, c, job.settings.comm_step_s)?)
+                // f_EM is validated with soc held mid-window (see validate_map).
+                let hold = grid.socs.get(grid.socs.len() / 2).copied();
+                Some(validate_map(&mut m, &qs, kind, c, job.settings.comm_step_s, hold)?)
             }
             None => None,
         };

@@ -41,8 +41,8 @@ pub struct ToyParams {
     /// Internal Euler step [s].
     pub inner_step_s: f64,
     pub soc_initial: f64,
-    /// Make fuel_flow NaN from this model time on (to test error handling).
-    pub nan_after_s: Option<f64>,
+    /// Make fuel_flow NaN while this gear is engaged (to test error handling).
+    pub nan_in_gear: Option<u32>,
     /// Fingerprint salt so tests can make distinct identities.
     pub salt: u64,
 }
@@ -71,7 +71,7 @@ impl Default for ToyParams {
             actuator_lag_s: 0.2,
             inner_step_s: 0.01,
             soc_initial: 0.5,
-            nan_after_s: None,
+            nan_in_gear: None,
             salt: 0,
         }
     }
@@ -292,8 +292,8 @@ impl DynamicModel for ToyModel {
             Some(Role::BrakesAvailable) => self.inputs[3].round(),
             Some(Role::Soc) => s.soc,
             Some(Role::SocDot) => s.soc_dot,
-            Some(Role::FuelFlow) => match self.p.nan_after_s {
-                Some(t) if s.t >= t => f64::NAN,
+            Some(Role::FuelFlow) => match self.p.nan_in_gear {
+                Some(g) if s.gear == g => f64::NAN,
                 _ => s.fuel,
             },
             Some(Role::WheelSpeed) => s.v,

@@ -2,11 +2,11 @@
 //! over the cycle with one power source, replay the quasi-static model on the
 //! true v_w, F_w and γ, and measure the fit of eq. 18.
 
+use super::chain::SOC_HOLD_TAU_S;
 use super::grid::MapKind;
 use crate::cycle::DriveCycle;
 use crate::map::QuasiStaticMap;
 use crate::model::{BoundModel, Role};
-use crate::sim::{run_cycle, CycleRunOptions};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -95,52 +95,31 @@ pub struct Validation {
 }
 
 /// Run the dynamic model over `cycle` with only the source of `map` enabled
-/// (the model's own gear choice, brakes available, soc free) through
-/// [`run_cycle`], and replay the quasi-static map on the recorded γ, v_w, F_w (and soc).
+/// (the model's own gear choice, brakes available), stepping as
+/// [`crate::sim::run_cycle`] does (reference at the end of each step), and
+/// replay the quasi-static map on the recorded γ, v_w, F_w (and soc).
+///
+/// For f_EM, soc is held at `soc_hold` by the disturbance ν (eq. 11, as
+/// during generation): an electric-only NEDC would otherwise drain the battery
+/// far below the mapped soc levels. The compared d soc/dt is the model's own,
+/// without ν.
 pub fn validate_map(
     m: &mut BoundModel,
     map: &QuasiStaticMap,
     kind: MapKind,
     cycle: &DriveCycle,
     dt_s: f64,
+    soc_hold: Option<f64>,
 ) -> Result<Validation> {
-    let (ice, em) = match kind {
-        MapKind::Ice => (1.0, 0.0),
-        MapKind::Em => (0.0, 1.0),
-    };
-    let mut overrides = vec![
-        (Role::GearRequest, 0.0),
-        (Role::IceEnable, ice),
-        (Role::BrakeEnable, 1.0),
-        (Role::WheelLoadForce, 0.0),
-    ];
-    for (role, value) in [(Role::EmEnable, em), (Role::SocDisturbance, 0.0)] {
-        if m.has(role) {
-            overrides.push((role, value));
-        }
-    }
-    let opts = CycleRunOptions {
-        comm_step_s: dt_s,
-        overrides,
-        ..CycleRunOptions::default()
-    };
-    let run = run_cycle(m, cycle, &opts)?;
+    let run = run_single_source(m, kind, cycle, dt_s, soc_hold)?;
     let n = run.time_s.len();
-    let dynamic = match kind {
-        MapKind::Ice => run.fuel_flow_kg_s.clone(),
-        MapKind::Em => run.soc_dot.clone().ok_or_else(|| Error::MissingRole {
-            model: m.name().to_string(),
-            role: Role::SocDot.key().to_string(),
-            what: format!("{} — needed to validate the f_em map", Role::SocDot.describe()),
-        })?,
-    };
-    let soc = run.soc.clone().unwrap_or_else(|| vec![f64::NAN; n]);
     let output = map.map.outputs().first().map(|o| o.name.clone()).unwrap_or_default();
     let dims = map.map.grid().ndim();
     let mut clamped = 0;
     let mut quasi_static = Vec::with_capacity(n);
     for i in 0..n {
-        let (g, v, f) = (run.gear[i].round(), run.v_w_mps[i], run.f_w_n[i]);
+        // A car at rest may read a hair below 0 m/s; the map starts at 0.
+        let (g, v, f) = (run.gear[i], run.v_w_mps[i].max(0.0), run.f_w_n[i]);
         // Quasi-static replay (eq. 4, 6): the source takes F_w within its limits,
         // the brakes (or the transient) the rest.
         let mut f_src = f;
@@ -150,7 +129,7 @@ pub fn validate_map(
                 f_src = f.clamp(lo, hi);
             }
         }
-        let x = [g, v, f_src, soc[i]];
+        let x = [g, v, f_src, run.soc[i]];
         quasi_static.push(map.map.interp(0, &x[..dims.min(4)]).unwrap_or(f64::NAN));
     }
     let used = quasi_static.iter().filter(|q| q.is_finite()).count();
@@ -161,8 +140,8 @@ pub fn validate_map(
         v_w_mps: run.v_w_mps,
         f_w_n: run.f_w_n,
         gear: run.gear,
-        soc,
-        dynamic,
+        soc: run.soc,
+        dynamic: run.y,
         quasi_static,
     };
     Ok(Validation {
@@ -173,6 +152,75 @@ pub fn validate_map(
         clamped_samples: clamped,
         trace,
     })
+}
+
+/// The recorded signals of a single-source run.
+struct Run {
+    time_s: Vec<f64>,
+    v_w_mps: Vec<f64>,
+    f_w_n: Vec<f64>,
+    gear: Vec<f64>,
+    soc: Vec<f64>,
+    y: Vec<f64>,
+}
+
+fn run_single_source(
+    m: &mut BoundModel,
+    kind: MapKind,
+    cycle: &DriveCycle,
+    dt_s: f64,
+    soc_hold: Option<f64>,
+) -> Result<Run> {
+    if !(dt_s.is_finite() && dt_s > 0.0) {
+        return Err(Error::config(
+            "simplify settings",
+            "simplify.comm_step_s",
+            format!("{dt_s} must be > 0"),
+        ));
+    }
+    let (ice, em) = match kind {
+        MapKind::Ice => (1.0, 0.0),
+        MapKind::Em => (0.0, 1.0),
+    };
+    m.reset()?;
+    m.set(Role::GearRequest, 0.0)?;
+    m.set(Role::IceEnable, ice)?;
+    m.set_if_bound(Role::EmEnable, em)?;
+    m.set(Role::BrakeEnable, 1.0)?;
+    m.set(Role::WheelLoadForce, 0.0)?;
+    m.set_if_bound(Role::SocDisturbance, 0.0)?;
+    let hold = soc_hold.filter(|_| m.has(Role::Soc) && m.has(Role::SocDot) && m.has(Role::SocDisturbance));
+    let t0 = cycle.time_s.first().copied().unwrap_or(0.0);
+    let n = (cycle.duration_s() / dt_s - 1e-9).ceil().max(0.0) as usize;
+    let mut r = Run {
+        time_s: Vec::with_capacity(n),
+        v_w_mps: Vec::with_capacity(n),
+        f_w_n: Vec::with_capacity(n),
+        gear: Vec::with_capacity(n),
+        soc: Vec::with_capacity(n),
+        y: Vec::with_capacity(n),
+    };
+    for k in 1..=n {
+        let t = (k as f64 * dt_s).min(cycle.duration_s());
+        let h = t - r.time_s.last().copied().unwrap_or(0.0);
+        m.set(Role::SpeedRef, cycle.speed_at(t0 + t))?;
+        m.set_if_bound(Role::SlopeRef, cycle.slope_at(t0 + t))?;
+        if let Some(level) = hold {
+            let (soc, soc_dot) = (m.get(Role::Soc)?, m.get(Role::SocDot)?);
+            m.set(Role::SocDisturbance, -soc_dot + (level - soc) / SOC_HOLD_TAU_S)?;
+        }
+        m.step(h)?;
+        r.time_s.push(t);
+        r.v_w_mps.push(m.get(Role::WheelSpeed)?);
+        r.f_w_n.push(m.get(Role::WheelForce)?);
+        r.gear.push(m.get(Role::Gear)?.round());
+        r.soc.push(if m.has(Role::Soc) { m.get(Role::Soc)? } else { f64::NAN });
+        r.y.push(match kind {
+            MapKind::Ice => m.get(Role::FuelFlow)?,
+            MapKind::Em => m.get(Role::SocDot)?,
+        });
+    }
+    Ok(r)
 }
 
 #[cfg(test)]

@@ -1,0 +1,230 @@
+//! `capsimo simplify`: turn each configuration's dynamic model into validated
+//! quasi-static maps (f_ICE, f_EM) and write them with a report; finished
+//! chains are journaled in the cache, so an interrupted run resumes.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use capsimo::cycle::{DriveCycle, SpeedUnit};
+use capsimo::map::{write_csv, write_json, write_mat, write_npz};
+use capsimo::model::ModelFactory;
+use capsimo::simplify::{generate, Job, Observer, Progress};
+use capsimo::study::{Configuration, Study};
+use capsimo_vehicles::{VehicleFactory, VehicleParams};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+/// Arguments of `capsimo simplify`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The study file (TOML).
+    pub study: PathBuf,
+    /// Output folder for the maps, the validation traces and simplify.json.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also simulate every operating point for the slowest settling time and
+    /// report the detector's savings (paper Section 6.1); slow.
+    #[arg(long)]
+    pub compare_fixed_stop: bool,
+    /// Only this configuration (default: every configuration with a model).
+    #[arg(long)]
+    pub config: Option<String>,
+    /// Map cache folder (default: the study's cache_dir, else OUT/cache).
+    #[arg(long)]
+    pub cache_dir: Option<PathBuf>,
+}
+
+/// The factory of a configuration's model.
+pub fn factory_for(study: &Study, c: &Configuration) -> anyhow::Result<Box<dyn ModelFactory>> {
+    let Some(model) = &c.model else {
+        bail!(
+            "configuration '{}' brings its own maps; there is no model to simplify",
+            c.name
+        )
+    };
+    if let Some(name) = model.strip_prefix("builtin:") {
+        let params = match &c.vehicle {
+            Some(p) => {
+                let path = study.resolve(p);
+                let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+                let base = VehicleParams::defaults_for(name)
+                    .with_context(|| format!("configuration '{}': unknown built-in model '{model}'", c.name))?;
+                Some(VehicleParams::from_toml_over(
+                    &text,
+                    &path.display().to_string(),
+                    &base,
+                )?)
+            }
+            None => None,
+        };
+        return Ok(Box::new(VehicleFactory::new(name, params.as_ref())?));
+    }
+    bail!(
+        "configuration '{}': model '{model}': FMU models are not yet wired into `capsimo simplify` (use a built-in model)",
+        c.name
+    )
+}
+
+/// The study's cycle: a built-in name, or a CSV path relative to the study.
+pub fn study_cycle(study: &Study) -> anyhow::Result<DriveCycle> {
+    let units: Option<SpeedUnit> = match &study.study.cycle_speed_unit {
+        Some(u) => Some(
+            u.parse()
+                .map_err(|e| anyhow::anyhow!("{}: study.cycle_speed_unit: {e}", study.origin))?,
+        ),
+        None => None,
+    };
+    let name = &study.study.cycle;
+    if DriveCycle::builtin_names().contains(&name.as_str()) {
+        return Ok(DriveCycle::resolve(name)?);
+    }
+    let path = study.resolve(Path::new(name));
+    Ok(DriveCycle::resolve_with_units(&path.display().to_string(), units)?)
+}
+
+/// Progress bar on stderr when it is a terminal; silent otherwise.
+struct Bar {
+    bar: ProgressBar,
+}
+
+impl Bar {
+    fn new() -> Self {
+        let bar = if std::io::stderr().is_terminal() {
+            ProgressBar::with_draw_target(Some(0), ProgressDrawTarget::stderr())
+        } else {
+            ProgressBar::hidden()
+        };
+        let style = ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} points  {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> ");
+        bar.set_style(style);
+        Bar { bar }
+    }
+}
+
+impl Bar {
+    /// A line for the user: above the bar on a terminal, plain stderr otherwise.
+    fn say(&self, line: &str) {
+        if self.bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            self.bar.println(line);
+        }
+    }
+}
+
+impl Observer for Bar {
+    fn phase(&self, message: &str) {
+        if !self.bar.is_hidden() {
+            self.bar.println(message);
+        }
+    }
+    fn progress(&self, p: &Progress) {
+        self.bar.set_prefix(format!("{} r{}", p.map, p.round));
+        self.bar.set_length(p.points_total as u64);
+        self.bar.set_position(p.points_done as u64);
+        let eta = if p.eta_s.is_finite() {
+            format!("{:.0} s", p.eta_s)
+        } else {
+            "?".into()
+        };
+        self.bar.set_message(format!(
+            "chains {}/{}, simulated {:.0} s, ETA {eta}",
+            p.chains_done, p.chains_total, p.simulated_s
+        ));
+    }
+    fn note(&self, message: &str) {
+        self.say(message);
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let study = Study::load(&args.study)?;
+    let cycle = study_cycle(&study)?;
+    let configs: Vec<&Configuration> = study
+        .configurations
+        .iter()
+        .filter(|c| args.config.as_ref().map_or(true, |n| &c.name == n))
+        .filter(|c| c.model.is_some())
+        .collect();
+    if configs.is_empty() {
+        match &args.config {
+            Some(n) => bail!("{}: no configuration named '{n}' with a model", study.origin),
+            None => bail!("{}: no configuration has a model to simplify", study.origin),
+        }
+    }
+    let cache_dir = args
+        .cache_dir
+        .clone()
+        .or_else(|| study.study.cache_dir.as_ref().map(|p| study.resolve(p)))
+        .unwrap_or_else(|| args.out.join("cache"));
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let bar = Bar::new();
+    let mut entries = Vec::new();
+    for c in configs {
+        let factory = factory_for(&study, c)?;
+        let job = Job {
+            factory: factory.as_ref(),
+            powertrain: c.powertrain,
+            cycle: Some(&cycle),
+            settings: &study.simplify,
+            soc_window: (study.optimize.soc_min, study.optimize.soc_max),
+            cache_dir: Some(&cache_dir),
+            compare_fixed_stop: args.compare_fixed_stop,
+        };
+        let outcome = generate(&job, &bar).with_context(|| format!("simplifying configuration '{}'", c.name))?;
+        let dir = args.out.join(&c.name);
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        for r in &outcome.report.maps {
+            let kind = r.map.name();
+            let q = outcome.maps.require(kind)?;
+            write_json(q, &dir.join(format!("{kind}.json")))?;
+            write_mat(q, &dir.join(format!("{kind}.mat")))?;
+            write_npz(q, &dir.join(format!("{kind}.npz")))?;
+            write_csv(&q.map, &dir.join(format!("{kind}.csv")))?;
+        }
+        for v in &outcome.validations {
+            let path = dir.join(format!("validation_{}.csv", v.map.name()));
+            std::fs::write(&path, v.trace.to_csv_string()).with_context(|| format!("writing {}", path.display()))?;
+        }
+        for r in &outcome.report.maps {
+            let fits: Vec<String> = r.fit_percent.iter().map(|(k, v)| format!("{k} fit {v:.1} %")).collect();
+            bar.say(&format!(
+                "{}: {}: {} of {} grid points operational, {} simulated ({} unsettled), {:.0} s simulated in {:.1} s; {}",
+                c.name,
+                r.map,
+                r.operational_points,
+                r.grid_points,
+                r.simulated_points,
+                r.unsettled_points,
+                r.simulated_s,
+                r.wall_s,
+                fits.join(", ")
+            ));
+        }
+        let maps: serde_json::Map<String, serde_json::Value> = outcome
+            .report
+            .maps
+            .iter()
+            .map(|r| Ok((r.map.name().to_string(), serde_json::to_value(r)?)))
+            .collect::<anyhow::Result<_>>()?;
+        entries.push(serde_json::json!({
+            "name": c.name,
+            "model": outcome.report.model,
+            "gears": outcome.report.gears,
+            "threads": outcome.report.threads,
+            "maps": maps,
+        }));
+    }
+    bar.bar.finish_and_clear();
+    let report = serde_json::json!({
+        "study": study.study.name,
+        "cycle": cycle.name,
+        "cache_dir": cache_dir,
+        "configurations": entries,
+    });
+    let path = args.out.join("simplify.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
