@@ -119,14 +119,34 @@ pub enum Anchor {
     End,
 }
 
+/// How a text is set.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Font {
+    /// Size [px].
+    pub size: f64,
+    pub anchor: Anchor,
+    /// Rotated by −90° (reading upwards).
+    pub vertical: bool,
+    pub color: Rgb,
+}
+
+fn font(size: f64, anchor: Anchor, vertical: bool) -> Font {
+    Font {
+        size,
+        anchor,
+        vertical,
+        color: INK,
+    }
+}
+
 /// What a backend must draw. Coordinates are pixels, y downwards.
 pub trait Canvas {
     fn size(&self) -> (f64, f64);
     fn polyline(&mut self, pts: &[(f64, f64)], color: Rgb, width: f64, dashed: bool);
     fn rect(&mut self, x: f64, y: f64, w: f64, h: f64, fill: Rgb);
     fn dot(&mut self, x: f64, y: f64, r: f64, fill: Rgb);
-    /// Text with its baseline at y; `vertical` rotates it by −90° around (x, y).
-    fn text(&mut self, x: f64, y: f64, s: &str, size: f64, anchor: Anchor, vertical: bool, color: Rgb);
+    /// Text with its baseline at y; `font.vertical` rotates it by −90° around (x, y).
+    fn text(&mut self, x: f64, y: f64, s: &str, font: Font);
 }
 
 /// Figure size in pixels used by both backends.
@@ -214,7 +234,7 @@ pub fn draw(fig: &Figure, c: &mut dyn Canvas) {
     c.rect(0.0, 0.0, w, h, Rgb(255, 255, 255));
     let right_extra = if fig.heat.is_some() { 80.0 } else { 0.0 };
     let (l, r, t, b) = (72.0, w - 20.0 - right_extra - legend_width(fig), 34.0, h - 48.0);
-    c.text(w / 2.0, 22.0, &fig.title, 15.0, Anchor::Middle, false, INK);
+    c.text(w / 2.0, 22.0, &fig.title, font(15.0, Anchor::Middle, false));
 
     // Data ranges.
     let mut xs: Vec<f64> = fig.series.iter().flat_map(|s| s.x.iter().copied()).collect();
@@ -280,9 +300,9 @@ pub fn draw(fig: &Figure, c: &mut dyn Canvas) {
         }
         for v in ticks(z0, z1, 5) {
             let yy = b - (v - z0) / (z1 - z0) * (b - t);
-            c.text(cx + 20.0, yy + 4.0, &fmt_tick(v), 11.0, Anchor::Start, false, INK);
+            c.text(cx + 20.0, yy + 4.0, &fmt_tick(v), font(11.0, Anchor::Start, false));
         }
-        c.text(cx + 8.0, b + 17.0, &hm.label, 11.0, Anchor::Middle, false, INK);
+        c.text(cx + 8.0, b + 17.0, &hm.label, font(11.0, Anchor::Middle, false));
     }
 
     // Grid and ticks.
@@ -292,7 +312,7 @@ pub fn draw(fig: &Figure, c: &mut dyn Canvas) {
             c.polyline(&[(x, t), (x, b)], GRID, 1.0, false);
         }
         c.polyline(&[(x, b), (x, b + 4.0)], INK, 1.0, false);
-        c.text(x, b + 17.0, &fmt_tick(v), 11.0, Anchor::Middle, false, INK);
+        c.text(x, b + 17.0, &fmt_tick(v), font(11.0, Anchor::Middle, false));
     }
     for v in ticks(y0, y1, 6) {
         let y = py(v);
@@ -300,10 +320,10 @@ pub fn draw(fig: &Figure, c: &mut dyn Canvas) {
             c.polyline(&[(l, y), (r, y)], GRID, 1.0, false);
         }
         c.polyline(&[(l - 4.0, y), (l, y)], INK, 1.0, false);
-        c.text(l - 7.0, y + 4.0, &fmt_tick(v), 11.0, Anchor::End, false, INK);
+        c.text(l - 7.0, y + 4.0, &fmt_tick(v), font(11.0, Anchor::End, false));
     }
-    c.text((l + r) / 2.0, h - 12.0, &fig.x_label, 12.0, Anchor::Middle, false, INK);
-    c.text(16.0, (t + b) / 2.0, &fig.y_label, 12.0, Anchor::Middle, true, INK);
+    c.text((l + r) / 2.0, h - 12.0, &fig.x_label, font(12.0, Anchor::Middle, false));
+    c.text(16.0, (t + b) / 2.0, &fig.y_label, font(12.0, Anchor::Middle, true));
 
     // Bars.
     if let Some(bars) = &fig.bars {
@@ -377,7 +397,7 @@ pub fn draw(fig: &Figure, c: &mut dyn Canvas) {
     for (i, (name, col)) in entries.iter().enumerate().filter(|(_, e)| !e.0.is_empty()) {
         let y = t + 12.0 + 18.0 * i as f64;
         c.rect(lx, y - 8.0, 14.0, 8.0, *col);
-        c.text(lx + 19.0, y, name, 11.0, Anchor::Start, false, INK);
+        c.text(lx + 19.0, y, name, font(11.0, Anchor::Start, false));
     }
 }
 

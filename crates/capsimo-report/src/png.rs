@@ -4,7 +4,7 @@
 
 use std::io::Write;
 
-use crate::plot::{draw, Anchor, Canvas, Figure, Rgb, HEIGHT, WIDTH};
+use crate::plot::{draw, Anchor, Canvas, Figure, Font, Rgb, HEIGHT, WIDTH};
 
 /// A raster image, RGB, row-major.
 pub struct Raster {
@@ -202,7 +202,8 @@ impl Canvas for Raster {
     fn dot(&mut self, x: f64, y: f64, r: f64, fill: Rgb) {
         self.disc(x, y, r, fill, 0.7);
     }
-    fn text(&mut self, x: f64, y: f64, s: &str, size: f64, anchor: Anchor, vertical: bool, color: Rgb) {
+    fn text(&mut self, x: f64, y: f64, s: &str, font: Font) {
+        let (size, anchor, vertical, color) = (font.size, font.anchor, font.vertical, font.color);
         let scale = if size >= 14.0 { 2 } else { 1 } as i64;
         let adv = 6 * scale;
         let width = s.chars().count() as i64 * adv;

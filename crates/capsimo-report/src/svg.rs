@@ -3,7 +3,7 @@
 
 use std::fmt::Write;
 
-use crate::plot::{draw, Anchor, Canvas, Figure, Rgb, HEIGHT, WIDTH};
+use crate::plot::{draw, Anchor, Canvas, Figure, Font, Rgb, HEIGHT, WIDTH};
 
 /// Escapes text for XML content and attributes.
 pub fn xml_escape(s: &str) -> String {
@@ -59,7 +59,8 @@ impl Canvas for Svg {
             fill.hex()
         );
     }
-    fn text(&mut self, x: f64, y: f64, s: &str, size: f64, anchor: Anchor, vertical: bool, color: Rgb) {
+    fn text(&mut self, x: f64, y: f64, s: &str, font: Font) {
+        let (size, anchor, vertical, color) = (font.size, font.anchor, font.vertical, font.color);
         let a = match anchor {
             Anchor::Start => "start",
             Anchor::Middle => "middle",

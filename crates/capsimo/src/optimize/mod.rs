@@ -207,7 +207,7 @@ fn dp_error(e: DpError, stages: &[Stage], setup: &DpSetup) -> Error {
 /// (f_ICE) and `em` (f_EM). Errors name the constraint and the time step.
 pub fn optimize_parallel(stages: &[Stage], fuel: &dyn FuelMap, em: &dyn SocMap, setup: &DpSetup) -> Result<Optimum> {
     let started = Instant::now();
-    if !(setup.soc_min < setup.soc_max) {
+    if setup.soc_min.partial_cmp(&setup.soc_max) != Some(std::cmp::Ordering::Less) {
         return Err(Error::config(
             "study",
             "optimize.soc_min",
@@ -326,14 +326,11 @@ pub fn land_exactly(p: &ParallelProblem<'_>, soc0: f64, soc_f: f64, f_em_n: &mut
             trial[k] = m;
             let e = end(&trial);
             // Non-finite ends (outside f_EM) count as "too far" towards `limit`'s side.
-            if e.is_finite() && e > soc_f {
+            let go_up = if e.is_finite() { e > soc_f } else { !want_more };
+            if go_up {
                 a = m;
-            } else if e.is_finite() {
-                b = m;
-            } else if want_more {
-                b = m;
             } else {
-                a = m;
+                b = m;
             }
         }
         trial[k] = 0.5 * (a + b);

@@ -97,9 +97,9 @@ fn tiny_problem_matches_brute_force() {
                     let mut soc = 0.5;
                     let mut cost = 0.0;
                     let mut ok = true;
-                    for k in 0..4 {
-                        cost += p.fuel_kg(k)[idx[k]];
-                        soc = p.soc_next(k, soc, p.controls_n(k)[idx[k]]);
+                    for (k, &i) in idx.iter().enumerate() {
+                        cost += p.fuel_kg(k)[i];
+                        soc = p.soc_next(k, soc, p.controls_n(k)[i]);
                         ok &= (0.49 - 1e-12..=0.51 + 1e-12).contains(&soc);
                     }
                     if ok && (soc - 0.5).abs() < 1e-9 && cost < best {

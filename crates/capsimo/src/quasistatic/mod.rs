@@ -307,7 +307,7 @@ impl<'a> ParallelProblem<'a> {
                 "needs at least 2 points",
             ));
         }
-        if !(soc_min < soc_max) {
+        if soc_min.partial_cmp(&soc_max) != Some(std::cmp::Ordering::Less) {
             return Err(Error::config(
                 "study",
                 "optimize.soc_min",
