@@ -102,7 +102,9 @@ fn split_header(cell: &str) -> (String, String) {
 /// Parses long-format CSV text; `file` names the source in errors.
 ///
 /// Rules: lines starting with `#` are comments; fields are trimmed; the first
-/// non-comment line is the header; axis values must be finite numbers; output
+/// non-comment line is the header, and its separator (`,`, or else `;` or tab
+/// if the header has no comma, as spreadsheets in some locales write) is used
+/// for the whole file; numbers use a decimal point; axis values must be finite numbers; output
 /// values are numbers, or `NaN`/`nan`/empty for "outside the region"
 /// (infinities are rejected). Every combination of the unique axis values must
 /// appear exactly once.
@@ -112,7 +114,16 @@ pub fn read_csv_str(text: &str, file: &Path, layout: &CsvLayout) -> Result<GridM
         line,
         message,
     };
+    let header_text = text
+        .lines()
+        .find(|l| !l.trim_start().starts_with('#') && !l.trim().is_empty());
+    let delimiter = match header_text {
+        Some(h) if !h.contains(',') && h.contains(';') => b';',
+        Some(h) if !h.contains(',') && h.contains('\t') => b'\t',
+        _ => b',',
+    };
     let mut rdr = csv::ReaderBuilder::new()
+        .delimiter(delimiter)
         .has_headers(false)
         .flexible(true)
         .comment(Some(b'#'))
@@ -309,6 +320,23 @@ mod tests {
         assert!(m.get(0, &[0, 1]).unwrap().is_nan());
         assert!(m.get(0, &[1, 0]).unwrap().is_nan());
         assert_eq!(m.get(0, &[1, 1]), Some(0.5));
+    }
+
+    #[test]
+    fn semicolon_and_tab_separated_files_are_read() {
+        for sep in [";", "\t"] {
+            let text = ["gear_-", "v_w_m/s", "mdot_f_kg/s"].join(sep)
+                + "\n"
+                + &["1", "0", "0.25"].join(sep)
+                + "\n"
+                + &["1", "1", "0.5"].join(sep)
+                + "\n";
+            let m = read_csv_str(&text, Path::new("x.csv"), &layout()).unwrap();
+            assert_eq!(m.get(0, &[0, 1]), Some(0.5));
+        }
+        // Decimal commas are not guessed at: a clear error, not wrong numbers.
+        let e = err("gear_-;v_w_m/s;mdot_f_kg/s\n1;0,5;0,25\n");
+        assert!(e.contains("maps/ice.csv:2:") && e.contains("'0,5'"), "{e}");
     }
 
     fn err(text: &str) -> String {
