@@ -1,0 +1,764 @@
+//! `capsimo optimize STUDY [--out DIR]`: the optimal power split alone, on
+//! maps and traces given by the study (maps from elsewhere); and the shared
+//! back half of `capsimo run`: evaluate every configuration on the
+//! quasi-static level, optionally replay the optimum in the dynamic model,
+//! and write results.json, trajectories.csv, the plots and report.html.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use capsimo::map::{names, read_csv, read_json, read_mat, read_npz, CsvLayout, MapMeta, MapSet, QuasiStaticMap};
+use capsimo::model::Powertrain;
+use capsimo::optimize::{convergence, evaluate_conventional, evaluate_hybrid, DpSetup, HybridEvaluation};
+use capsimo::quasistatic::{l_per_100km, EmMap, IceMap, Run, Stage, Trace};
+use capsimo::sim::CycleRun;
+use capsimo::simplify::Validation;
+use capsimo::study::{FinalState, Study};
+use capsimo_report::{
+    figures, write_report, ConfigurationResult, DpStats, Figure, Report, Results, Section, Table, TextTable,
+};
+
+/// Arguments of `capsimo optimize`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The study file (TOML) whose configurations give `maps` and `trace`.
+    pub study: PathBuf,
+    /// Output folder.
+    #[arg(long, default_value = "capsimo-out")]
+    pub out: PathBuf,
+    /// Also sweep the soc and control grid resolution and print fuel against them.
+    #[arg(long)]
+    pub convergence: bool,
+}
+
+/// What one configuration brings to the optimizer.
+pub struct Prepared {
+    pub name: String,
+    pub powertrain: Powertrain,
+    pub maps: MapSet,
+    /// The car's own trace (true v_w, F_w, gear; fuel and soc when recorded).
+    pub trace: Trace,
+    pub validations: Vec<Validation>,
+    /// Where the maps came from, for the report.
+    pub source: String,
+}
+
+/// Replays an optimal split in a configuration's dynamic model: (config name,
+/// stages, F_EM per stage, F_ICE per stage) → the recorded run.
+/// `Ok(None)` when the configuration has no dynamic model.
+pub type Replayer<'a> = &'a dyn Fn(&str, &[Stage], &[f64], &[f64]) -> anyhow::Result<Option<CycleRun>>;
+
+/// A configuration after evaluation.
+pub struct Evaluated {
+    pub prepared: Prepared,
+    pub stages: Vec<Stage>,
+    /// The quasi-static run: the optimum (hybrid) or the f_ICE replay (conventional).
+    pub run: Run,
+    pub hybrid: Option<HybridEvaluation>,
+    pub clamped_stages: usize,
+    pub replay: Option<CycleRun>,
+    /// The quasi-static optimum forced to end at the replay's final soc [l/100 km],
+    /// so that the replay can be compared at equal battery energy.
+    pub predicted_at_replay_soc: Option<f64>,
+}
+
+fn load_map(path: &Path, kind: &str) -> anyhow::Result<QuasiStaticMap> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    let q = match ext.as_str() {
+        "json" => read_json(path)?,
+        "mat" => read_mat(path)?,
+        "npz" => read_npz(path)?,
+        "csv" => {
+            let n_axes = if kind == names::F_EM { 4 } else { 3 };
+            let layout = CsvLayout {
+                n_axes,
+                discrete: vec![names::GEAR.to_string()],
+            };
+            let map = read_csv(path, &layout)?;
+            QuasiStaticMap::with_region_limits(MapMeta::new(kind, None, path.display().to_string()), map, 2)?
+        }
+        _ => bail!(
+            "{}: unknown map format (use the native .json, the long-format .csv, .mat or .npz)",
+            path.display()
+        ),
+    };
+    if q.meta.kind != kind {
+        bail!(
+            "{}: this file holds the map '{}', but it is given as {kind}",
+            path.display(),
+            q.meta.kind
+        );
+    }
+    Ok(q)
+}
+
+/// The configurations of a study that bring maps and a trace.
+pub fn prepare_from_files(study: &Study) -> anyhow::Result<Vec<Prepared>> {
+    let mut out = Vec::new();
+    for c in &study.configurations {
+        let (Some(m), Some(t)) = (&c.maps, &c.trace) else {
+            bail!(
+                "{}: configuration '{}' has a model, not maps and a trace; use `capsimo run` for it",
+                study.origin,
+                c.name
+            );
+        };
+        let mut set = MapSet::new();
+        let p = study.resolve(&m.f_ice);
+        set.insert(load_map(&p, names::F_ICE).with_context(|| format!("configuration '{}': maps.f_ice", c.name))?);
+        if let Some(e) = &m.f_em {
+            let p = study.resolve(e);
+            set.insert(load_map(&p, names::F_EM).with_context(|| format!("configuration '{}': maps.f_em", c.name))?);
+        }
+        let tp = study.resolve(t);
+        let trace = Trace::from_csv_path(&tp).with_context(|| format!("configuration '{}': trace", c.name))?;
+        out.push(Prepared {
+            name: c.name.clone(),
+            powertrain: c.powertrain,
+            maps: set,
+            trace,
+            validations: Vec::new(),
+            source: format!("maps from {}", p.display()),
+        });
+    }
+    Ok(out)
+}
+
+/// Evaluates every configuration on the quasi-static level (and replays hybrids when a replayer is given).
+pub fn evaluate_all(
+    study: &Study,
+    prepared: Vec<Prepared>,
+    replay: Option<Replayer<'_>>,
+) -> anyhow::Result<Vec<Evaluated>> {
+    let setup = DpSetup::from_settings(&study.optimize);
+    let dt = study.optimize.dt_s;
+    let mut out = Vec::new();
+    for p in prepared {
+        let ice_q = p.maps.require(names::F_ICE)?;
+        let ice = IceMap::new(ice_q)?;
+        let ctx = || format!("configuration '{}'", p.name);
+        let ev = match p.powertrain {
+            Powertrain::Conventional => {
+                let (stages, run, clamped) = evaluate_conventional(&p.trace, &ice, dt).with_context(ctx)?;
+                Evaluated {
+                    prepared: p,
+                    stages,
+                    run,
+                    hybrid: None,
+                    clamped_stages: clamped,
+                    replay: None,
+                    predicted_at_replay_soc: None,
+                }
+            }
+            Powertrain::Parallel => {
+                let em_q = p.maps.require(names::F_EM)?;
+                let em = EmMap::new(em_q)?;
+                eprintln!("{}: optimising the power split by dynamic programming ...", p.name);
+                let h = evaluate_hybrid(&p.trace, &ice, &em, &setup, dt, true).with_context(ctx)?;
+                let replayed = match replay {
+                    Some(f) => {
+                        eprintln!("{}: replaying the optimal split in the dynamic model ...", p.name);
+                        let fe: Vec<f64> = h.optimum.run.split.iter().map(|s| s.f_em_n).collect();
+                        let fi: Vec<f64> = h.optimum.run.split.iter().map(|s| s.f_ice_n).collect();
+                        f(&p.name, &h.stages, &fe, &fi).with_context(ctx)?
+                    }
+                    None => None,
+                };
+                let predicted_at_replay_soc = match replayed.as_ref().and_then(|r| r.soc.as_ref()?.last().copied()) {
+                    Some(soc_f) if (setup.soc_min..=setup.soc_max).contains(&soc_f) => {
+                        let s = DpSetup {
+                            final_soc: capsimo::optimize::FinalSoc::Exact { soc_f },
+                            ..setup
+                        };
+                        capsimo::optimize::optimize_parallel(&h.stages, &ice, &em, &s)
+                            .ok()
+                            .map(|o| o.run.l_per_100km())
+                    }
+                    _ => None,
+                };
+                Evaluated {
+                    predicted_at_replay_soc,
+                    stages: h.stages.clone(),
+                    run: h.optimum.run.clone(),
+                    hybrid: Some(h),
+                    clamped_stages: 0,
+                    replay: replayed,
+                    prepared: p,
+                }
+            }
+            other => bail!(
+                "configuration '{}': the {other:?} powertrain is not optimised by this version",
+                p.name
+            ),
+        };
+        out.push(ev);
+    }
+    Ok(out)
+}
+
+/// The soc and control grids of the convergence sweep around the study's defaults.
+fn sweep_grids(nx: usize, nu: usize) -> Vec<(usize, usize)> {
+    let mut g = Vec::new();
+    for f in [8, 4, 2, 1] {
+        g.push(((nx - 1) / f + 1, nu));
+    }
+    g.push((2 * (nx - 1) + 1, nu));
+    for f in [8, 4, 2] {
+        g.push((nx, (nu - 1) / f + 1));
+    }
+    g.push((nx, 2 * (nu - 1) + 1));
+    g.push((2 * (nx - 1) + 1, 2 * (nu - 1) + 1));
+    g.retain(|&(a, b)| a >= 3 && b >= 2);
+    g
+}
+
+fn fmt_opt(x: Option<f64>, digits: usize) -> String {
+    x.filter(|v| v.is_finite())
+        .map_or("–".to_string(), |v| format!("{v:.digits$}"))
+}
+
+/// Runs the convergence sweep on the first hybrid; prints and returns the JSON rows.
+fn convergence_sweep(study: &Study, ev: &Evaluated) -> anyhow::Result<serde_json::Value> {
+    let setup = DpSetup::from_settings(&study.optimize);
+    let ice = IceMap::new(ev.prepared.maps.require(names::F_ICE)?)?;
+    let em = EmMap::new(ev.prepared.maps.require(names::F_EM)?)?;
+    let grids = sweep_grids(setup.soc_points, setup.control_points);
+    eprintln!("{}: convergence sweep over {} grids ...", ev.prepared.name, grids.len());
+    let pts = convergence(&ev.stages, &ice, &em, &setup, &grids)?;
+    let finest = pts.last().map_or(f64::NAN, |p| p.fuel_kg);
+    println!(
+        "\nConvergence of the optimum ({}), fuel against the DP grid:",
+        ev.prepared.name
+    );
+    println!(
+        "{:>10} {:>14} {:>12} {:>10} {:>14} {:>9}",
+        "soc pts", "control pts", "l/100 km", "fuel g", "vs finest %", "wall s"
+    );
+    let mut rows = Vec::new();
+    for p in &pts {
+        let rel = 100.0 * (p.fuel_kg - finest) / finest;
+        println!(
+            "{:>10} {:>14} {:>12.4} {:>10.2} {:>14.3} {:>9.2}",
+            p.soc_points,
+            p.control_points,
+            p.fuel_l_per_100km,
+            p.fuel_kg * 1000.0,
+            rel,
+            p.wall_s
+        );
+        rows.push(serde_json::json!({
+            "soc_points": p.soc_points, "control_points": p.control_points,
+            "fuel_l_per_100km": p.fuel_l_per_100km, "fuel_kg": p.fuel_kg,
+            "soc_final": p.soc_final, "relative_to_finest_percent": rel, "wall_s": p.wall_s,
+        }));
+    }
+    let default = pts
+        .iter()
+        .find(|p| p.soc_points == setup.soc_points && p.control_points == setup.control_points)
+        .map(|p| 100.0 * (p.fuel_kg - finest) / finest);
+    Ok(serde_json::json!({ "configuration": ev.prepared.name, "points": rows,
+        "default_vs_finest_percent": default }))
+}
+
+/// Builds and writes the report of evaluated configurations; prints a summary.
+pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) -> anyhow::Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let base_name = study.baseline().name.clone();
+    let base = evs
+        .iter()
+        .find(|e| e.prepared.name == base_name)
+        .context("the baseline configuration was not evaluated")?;
+    let base_l = base.run.l_per_100km();
+    let improvement = |l: f64| (base_l > 0.0).then(|| 100.0 * (base_l - l) / base_l);
+
+    let mut configs = Vec::new();
+    for e in evs {
+        let distance_m = e.run.distance_m;
+        let own_l = e
+            .prepared
+            .trace
+            .fuel_kg()
+            .map(|kg| l_per_100km(kg, e.prepared.trace.distance_m()));
+        let own_soc = e.prepared.trace.soc.as_ref().and_then(|s| s.last().copied());
+        let (rep_l, rep_kg, rep_soc) = match (&e.replay, e.hybrid.is_some()) {
+            (Some(r), _) => (
+                Some(l_per_100km(r.fuel_kg(), r.distance_m())),
+                Some(r.fuel_kg()),
+                r.soc.as_ref().and_then(|s| s.last().copied()),
+            ),
+            // The conventional car has no split: its dynamic run is the real thing.
+            (None, false) => (own_l, e.prepared.trace.fuel_kg(), None),
+            (None, true) => (None, None, None),
+        };
+        let is_base = e.prepared.name == base_name;
+        configs.push(ConfigurationResult {
+            name: e.prepared.name.clone(),
+            powertrain: format!("{:?}", e.prepared.powertrain).to_lowercase(),
+            fuel_l_per_100km: e.run.l_per_100km(),
+            fuel_kg: e.run.fuel_kg,
+            soc_final: e.hybrid.as_ref().map(|_| e.run.soc_final()),
+            fuel_l_per_100km_replayed: rep_l,
+            fuel_kg_replayed: rep_kg,
+            soc_final_replayed: rep_soc,
+            fuel_l_per_100km_own_controller: if e.hybrid.is_some() { own_l } else { None },
+            soc_final_own_controller: if e.hybrid.is_some() { own_soc } else { None },
+            distance_km: distance_m / 1000.0,
+            improvement_percent: if is_base {
+                None
+            } else {
+                improvement(e.run.l_per_100km())
+            },
+        });
+    }
+    let first_hybrid = evs.iter().find(|e| e.hybrid.is_some());
+    let dp = first_hybrid.and_then(|e| e.hybrid.as_ref()).map(|h| DpStats {
+        soc_points: h.optimum.soc_points,
+        control_points: h.optimum.control_points,
+        stages: h.optimum.stages,
+        dt_s: study.optimize.dt_s,
+        final_state: match study.optimize.final_state {
+            FinalState::Exact => "exact".into(),
+            FinalState::Penalty => "penalty".into(),
+        },
+        wall_s: h.optimum.wall_s,
+        evaluations_per_s: h.optimum.evaluations_per_s(),
+    });
+    let mut extra = serde_json::Map::new();
+    let mut notes = vec![
+        "Quasi-static fuel: the engine burns nothing when it delivers no force (F_ICE = 0: braking, coasting, standstill), for every configuration alike, so the improvement measures hybridisation, not stop-start.".to_string(),
+        "Conventional car: its own f_ICE replayed on its own dynamic trace (true v_w, F_w, gear); fuel_l_per_100km_replayed is its dynamic run itself, which idles at standstill.".to_string(),
+        "Parallel HEV: fuel_l_per_100km_replayed is the dynamic model driven over the cycle with the optimal split commanded (split_command_enable, split_em_force, ice_enable); its final soc differs slightly from the optimum's.".to_string(),
+    ];
+    let mut comparisons = Vec::new();
+    for e in evs {
+        if let Some(h) = &e.hybrid {
+            let mut obj = serde_json::Map::new();
+            if let Some((name, o)) = &h.alternative {
+                obj.insert(
+                    "final_state_comparison".into(),
+                    serde_json::json!({
+                        "study_mode": study_final(study), "study_fuel_l_per_100km": e.run.l_per_100km(),
+                        "study_soc_final": e.run.soc_final(),
+                        "other_mode": name, "other_fuel_l_per_100km": o.run.l_per_100km(),
+                        "other_soc_final": o.run.soc_final(), "other_wall_s": o.wall_s,
+                    }),
+                );
+                comparisons.push(vec![
+                    e.prepared.name.clone(),
+                    format!("{} vs {name}", study_final(study)),
+                    format!("{:.3} / {:.3}", e.run.l_per_100km(), o.run.l_per_100km()),
+                    format!("{:.4} / {:.4}", e.run.soc_final(), o.run.soc_final()),
+                ]);
+            }
+            if let Some(rb) = &h.rule_based {
+                obj.insert(
+                    "rule_based".into(),
+                    serde_json::json!({
+                        "rule_fuel_l_per_100km": rb.run.l_per_100km(), "rule_soc_final": rb.run.soc_final(),
+                        "dp_same_final_soc_fuel_l_per_100km": rb.dp_l_per_100km,
+                        "soc_window": [rb.soc_window.0, rb.soc_window.1],
+                        "dp_no_worse": rb.dp_fuel_kg <= rb.run.fuel_kg * (1.0 + 1e-9),
+                    }),
+                );
+                comparisons.push(vec![
+                    e.prepared.name.clone(),
+                    "own rule-based controller vs DP, same final soc".into(),
+                    format!("{:.3} / {:.3}", rb.run.l_per_100km(), rb.dp_l_per_100km),
+                    format!("{:.4}", rb.run.soc_final()),
+                ]);
+            }
+            extra.insert(e.prepared.name.clone(), serde_json::Value::Object(obj));
+        }
+        if e.clamped_stages > 0 {
+            notes.push(format!(
+                "{}: {} stages needed slightly more than F_ICE,max of the map (within 2 %) and were clamped to it.",
+                e.prepared.name, e.clamped_stages
+            ));
+        }
+    }
+    let mut fits = Vec::new();
+    for e in evs {
+        for v in &e.prepared.validations {
+            fits.push(
+                serde_json::json!({"configuration": e.prepared.name, "map": v.map.name(),
+                "output": v.output, "fit_percent": v.fit_percent.is_finite().then_some(v.fit_percent),
+                "coverage": v.coverage}),
+            );
+        }
+    }
+    extra.insert("validation".into(), serde_json::Value::Array(fits));
+    let mut conv_rows = None;
+    if sweep {
+        if let Some(e) = first_hybrid {
+            let c = convergence_sweep(study, e)?;
+            conv_rows = Some(c.clone());
+            extra.insert("convergence".into(), c);
+        }
+    }
+    if let Some(e) = first_hybrid {
+        if let Some(r) = &e.replay {
+            extra.insert(
+                "replay".into(),
+                serde_json::json!({ "configuration": e.prepared.name,
+                    "soc_final": r.soc.as_ref().and_then(|s| s.last().copied()),
+                    "predicted_fuel_l_per_100km_at_replay_soc": e.predicted_at_replay_soc,
+                    "distance_km": r.distance_m() / 1000.0,
+                    "max_speed_error_mps": r.v_ref_mps.iter().zip(&r.v_w_mps).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max) }),
+            );
+        }
+    }
+    let hybrid_improvement = evs
+        .iter()
+        .find(|e| e.hybrid.is_some() && e.prepared.name != base_name)
+        .and_then(|e| improvement(e.run.l_per_100km()));
+    let results = Results {
+        study: study.study.name.clone(),
+        cycle: study.study.cycle.clone(),
+        baseline: base_name.clone(),
+        configurations: configs,
+        improvement_percent: hybrid_improvement,
+        dp,
+        extra,
+        notes: notes.clone(),
+    };
+
+    // Figures.
+    let mut figs: Vec<Figure> = Vec::new();
+    let mut soc_runs: Vec<(String, Run)> = Vec::new();
+    for e in evs {
+        if let Some(h) = &e.hybrid {
+            soc_runs.push((format!("{} optimum", e.prepared.name), h.optimum.run.clone()));
+            if let Some(rb) = &h.rule_based {
+                soc_runs.push((format!("{} own controller", e.prepared.name), rb.run.clone()));
+            }
+        }
+    }
+    if !soc_runs.is_empty() {
+        let refs: Vec<(&str, &Run)> = soc_runs.iter().map(|(n, r)| (n.as_str(), r)).collect();
+        figs.push(figures::soc(&refs, study.optimize.soc_min, study.optimize.soc_max));
+    }
+    for e in evs {
+        let id = format!("forces-{}", sanitize(&e.prepared.name));
+        let title = if e.hybrid.is_some() {
+            format!("Optimal split, {}", e.prepared.name)
+        } else {
+            format!("Forces, {}", e.prepared.name)
+        };
+        figs.push(figures::forces(&id, &title, &e.stages, &e.run));
+    }
+    let map_owner = first_hybrid.unwrap_or(base);
+    let bg = IceMap::new(map_owner.prepared.maps.require(names::F_ICE)?)?;
+    let all_runs: Vec<(&str, &[Stage], &Run)> = evs
+        .iter()
+        .map(|e| (e.prepared.name.as_str(), e.stages.as_slice(), &e.run))
+        .collect();
+    let v_max = evs
+        .iter()
+        .flat_map(|e| e.stages.iter().map(|s| s.v_mps))
+        .fold(1.0, f64::max);
+    let mut gears = Vec::new();
+    for e in evs {
+        for g in figures::gears_used(&e.stages, &[&e.run]) {
+            if !gears.contains(&g) {
+                gears.push(g);
+            }
+        }
+    }
+    gears.sort_unstable();
+    for g in gears {
+        let mut f = figures::ice_map(&bg, g, v_max * 1.05, &all_runs);
+        f.caption
+            .push_str(&format!(" Background map: f_ICE of '{}'.", map_owner.prepared.name));
+        figs.push(f);
+    }
+    let ice_maps: Vec<IceMap> = evs
+        .iter()
+        .map(|e| e.prepared.maps.require(names::F_ICE).and_then(IceMap::new))
+        .collect::<capsimo::Result<_>>()?;
+    let hist_runs: Vec<(&str, &dyn capsimo::quasistatic::FuelMap, &[Stage], &Run)> = evs
+        .iter()
+        .zip(&ice_maps)
+        .map(|(e, m)| {
+            (
+                e.prepared.name.as_str(),
+                m as &dyn capsimo::quasistatic::FuelMap,
+                e.stages.as_slice(),
+                &e.run,
+            )
+        })
+        .collect();
+    figs.push(figures::ice_histogram(&hist_runs));
+    figs.push(figures::cumulative_fuel(&all_runs));
+    for e in evs {
+        for v in &e.prepared.validations {
+            let (label, scale) = if v.output == names::MDOT_F {
+                ("fuel flow [g/s]", 1000.0)
+            } else {
+                ("d soc/dt [1/s]", 1.0)
+            };
+            let d: Vec<f64> = v.trace.dynamic.iter().map(|x| x * scale).collect();
+            let q: Vec<f64> = v.trace.quasi_static.iter().map(|x| x * scale).collect();
+            let mut f = figures::validation(
+                &format!("validation-{}-{}", sanitize(&e.prepared.name), v.map.name()),
+                &format!(
+                    "Validation of {} ({}), fit {:.1} %",
+                    v.map.name(),
+                    e.prepared.name,
+                    v.fit_percent
+                ),
+                label,
+                &v.trace.time_s,
+                &d,
+                &q,
+            );
+            f.caption.push_str(&format!(" Coverage {:.1} %.", 100.0 * v.coverage));
+            figs.push(f);
+        }
+    }
+
+    // Trajectories.
+    let mut t = Table::default();
+    let t_col: Vec<f64> = base.stages.iter().map(|s| s.t_s).collect();
+    t.push("time_s", t_col);
+    for e in evs {
+        let n = sanitize(&e.prepared.name);
+        t.push(&format!("{n}.v_w_mps"), e.stages.iter().map(|s| s.v_mps).collect());
+        t.push(&format!("{n}.F_w_n"), e.stages.iter().map(|s| s.f_w_n).collect());
+        t.push(&format!("{n}.gear"), e.stages.iter().map(|s| s.gear as f64).collect());
+        t.push(&format!("{n}.F_ICE_n"), e.run.split.iter().map(|s| s.f_ice_n).collect());
+        if e.hybrid.is_some() {
+            t.push(&format!("{n}.F_EM_n"), e.run.split.iter().map(|s| s.f_em_n).collect());
+            t.push(&format!("{n}.F_brk_n"), e.run.split.iter().map(|s| s.f_brk_n).collect());
+            t.push(
+                &format!("{n}.soc_start"),
+                e.run.soc[..e.run.soc.len().saturating_sub(1)].to_vec(),
+            );
+        } else {
+            t.push(&format!("{n}.F_brk_n"), e.run.split.iter().map(|s| s.f_brk_n).collect());
+        }
+        t.push(&format!("{n}.fuel_kg_s"), e.run.fuel_kg_s.clone());
+    }
+
+    // Sections of the page.
+    let mut sections = Vec::new();
+    let header = vec![
+        "configuration".to_string(),
+        "fuel [l/100 km]".into(),
+        "fuel [g]".into(),
+        "final soc".into(),
+        "improvement [%]".into(),
+        "replayed in the dynamic model [l/100 km]".into(),
+        "own controller (dynamic) [l/100 km]".into(),
+        "distance [km]".into(),
+    ];
+    let rows = results
+        .configurations
+        .iter()
+        .map(|c| {
+            vec![
+                c.name.clone(),
+                format!("{:.3}", c.fuel_l_per_100km),
+                format!("{:.1}", c.fuel_kg * 1000.0),
+                fmt_opt(c.soc_final, 4),
+                fmt_opt(c.improvement_percent, 1),
+                fmt_opt(c.fuel_l_per_100km_replayed, 3),
+                fmt_opt(c.fuel_l_per_100km_own_controller, 3),
+                format!("{:.3}", c.distance_km),
+            ]
+        })
+        .collect();
+    let mut summary = vec![format!(
+        "Study '{}' on cycle '{}', baseline '{}'.",
+        study.study.name, study.study.cycle, base_name
+    )];
+    if let Some(i) = hybrid_improvement {
+        summary.push(format!(
+            "The optimal power split of the hybrid saves {i:.1} % fuel against the baseline on the quasi-static model (paper Example 1: about 18 %, 6.1 l/100 km)."
+        ));
+    }
+    for e in evs {
+        if let Some(r) = &e.replay {
+            let soc_f = r.soc.as_ref().and_then(|s| s.last().copied());
+            summary.push(format!(
+                "{}: the optimal split commanded into the dynamic model burns {:.3} l/100 km and ends at soc {}; the quasi-static optimum forced to end at that soc predicts {} l/100 km.",
+                e.prepared.name,
+                l_per_100km(r.fuel_kg(), r.distance_m()),
+                fmt_opt(soc_f, 4),
+                fmt_opt(e.predicted_at_replay_soc, 3)
+            ));
+        }
+    }
+    for e in evs {
+        summary.push(format!(
+            "{}: maps and trace from {}.",
+            e.prepared.name, e.prepared.source
+        ));
+    }
+    sections.push(Section {
+        title: "Fuel consumption".into(),
+        paragraphs: summary,
+        table: Some(TextTable { header, rows }),
+    });
+    if let Some(d) = &results.dp {
+        sections.push(Section {
+            title: "Dynamic programming".into(),
+            paragraphs: vec![format!(
+                "{} soc points × up to {} EM forces × {} stages of {} s, final soc {}: {:.2} s wall time, {:.3e} evaluations/s.",
+                d.soc_points, d.control_points, d.stages, d.dt_s, d.final_state, d.wall_s, d.evaluations_per_s
+            )],
+            table: None,
+        });
+    }
+    if !comparisons.is_empty() {
+        sections.push(Section {
+            title: "Checks of the optimum".into(),
+            paragraphs: vec![
+                "Penalty vs exact: the same problem with the final soc as the penalty c·(soc(t_f) − soc_f)² of eq. 20 and as an exact constraint (boundary lines). Rule-based: the model's own controller's split, recovered from its recorded soc through f_EM and replayed on the same quasi-static model; the DP must end at the same final soc within a soc window that includes the rule's own excursion.".into(),
+            ],
+            table: Some(TextTable {
+                header: vec![
+                    "configuration".into(),
+                    "comparison".into(),
+                    "fuel [l/100 km]".into(),
+                    "final soc".into(),
+                ],
+                rows: comparisons,
+            }),
+        });
+    }
+    if let Some(c) = &conv_rows {
+        let rows = c["points"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .map(|p| {
+                        vec![
+                            p["soc_points"].to_string(),
+                            p["control_points"].to_string(),
+                            format!("{:.4}", p["fuel_l_per_100km"].as_f64().unwrap_or(0.0)),
+                            format!("{:.3}", p["relative_to_finest_percent"].as_f64().unwrap_or(0.0)),
+                            format!("{:.2}", p["wall_s"].as_f64().unwrap_or(0.0)),
+                        ]
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        sections.push(Section {
+            title: "Grid convergence".into(),
+            paragraphs: vec![],
+            table: Some(TextTable {
+                header: vec![
+                    "soc points".into(),
+                    "control points".into(),
+                    "l/100 km".into(),
+                    "vs finest [%]".into(),
+                    "wall [s]".into(),
+                ],
+                rows,
+            }),
+        });
+    }
+    let mut vrows = Vec::new();
+    for e in evs {
+        for v in &e.prepared.validations {
+            vrows.push(vec![
+                e.prepared.name.clone(),
+                v.map.name().to_string(),
+                v.output.clone(),
+                format!("{:.1}", v.fit_percent),
+                format!("{:.1}", 100.0 * v.coverage),
+            ]);
+        }
+    }
+    if !vrows.is_empty() {
+        sections.push(Section {
+            title: "Validation of the quasi-static model (eq. 18)".into(),
+            paragraphs: vec![format!(
+                "fit_lim = {} %. The figures below compare the dynamic and quasi-static outputs over the cycle (paper Figure 7).",
+                study.simplify.fit_lim_percent
+            )],
+            table: Some(TextTable {
+                header: vec![
+                    "configuration".into(),
+                    "map".into(),
+                    "output".into(),
+                    "fit [%]".into(),
+                    "coverage [%]".into(),
+                ],
+                rows: vrows,
+            }),
+        });
+    }
+    sections.push(Section {
+        title: "How to read the numbers".into(),
+        paragraphs: notes,
+        table: None,
+    });
+    let report = Report {
+        title: format!("capsimo — {}", study.study.name),
+        subtitle: study.study.description.clone(),
+        results: &results,
+        sections,
+        figures: figs,
+        trajectories: &t,
+    };
+    write_report(out, &report)?;
+    std::fs::write(out.join("study.effective.toml"), study.effective_toml()?)
+        .with_context(|| format!("writing {}", out.join("study.effective.toml").display()))?;
+
+    // Summary on stdout.
+    println!(
+        "\n{:<16} {:>14} {:>10} {:>10} {:>16} {:>14}",
+        "configuration", "l/100 km", "final soc", "impr. %", "replayed l/100km", "own ctrl l/100km"
+    );
+    for c in &results.configurations {
+        println!(
+            "{:<16} {:>14.3} {:>10} {:>10} {:>16} {:>14}",
+            c.name,
+            c.fuel_l_per_100km,
+            fmt_opt(c.soc_final, 4),
+            fmt_opt(c.improvement_percent, 1),
+            fmt_opt(c.fuel_l_per_100km_replayed, 3),
+            fmt_opt(c.fuel_l_per_100km_own_controller, 3)
+        );
+    }
+    if let Some(d) = &results.dp {
+        println!(
+            "DP: {} soc × {} controls × {} stages, {:.2} s, {:.3e} evaluations/s",
+            d.soc_points, d.control_points, d.stages, d.wall_s, d.evaluations_per_s
+        );
+    }
+    println!("report: {}", out.join("report.html").display());
+    Ok(())
+}
+
+fn study_final(study: &Study) -> &'static str {
+    match study.optimize.final_state {
+        FinalState::Exact => "exact",
+        FinalState::Penalty => "penalty",
+    }
+}
+
+/// A name usable in file names and CSV headers.
+pub fn sanitize(s: &str) -> String {
+    s.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let study = Study::load(&args.study)?;
+    let prepared = prepare_from_files(&study)?;
+    let evs = evaluate_all(&study, prepared, None)?;
+    write_outputs(&study, &evs, &args.out, args.convergence)
+}
