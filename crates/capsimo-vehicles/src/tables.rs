@@ -32,11 +32,23 @@ impl Uniform1 {
 
     #[inline]
     pub fn eval(&self, x: f64) -> f64 {
+        self.at(self.locate(x))
+    }
+
+    /// Cell index and fraction of `x`, reusable by every table on the same grid.
+    #[inline]
+    pub fn locate(&self, x: f64) -> (usize, f64) {
         let n = self.y.len();
         let s = ((x - self.x0) * self.inv_dx).clamp(0.0, (n - 1) as f64);
         let i = (s as usize).min(n - 2);
-        let f = s - i as f64;
-        self.y[i] + f * (self.y[i + 1] - self.y[i])
+        (i, s - i as f64)
+    }
+
+    /// Value at a location from [`Uniform1::locate`] of a table on the same grid.
+    #[inline]
+    pub fn at(&self, (i, f): (usize, f64)) -> f64 {
+        let a = self.y[i];
+        a + f * (self.y[i + 1] - a)
     }
 }
 

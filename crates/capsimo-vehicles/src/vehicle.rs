@@ -71,7 +71,7 @@ enum Engine {
 }
 
 /// Discrete state (changes only between internal steps).
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct Disc {
     gear: usize,
     clutch: Clutch,
@@ -137,6 +137,11 @@ struct St {
     h: f64,
     out: Out,
     ke0: f64,
+    /// Battery pack (OCV, R_dis, R_chg, P_max, P_min) at the soc of the current internal step's
+    /// start: frozen within a step (soc moves < 1e-4 in 10 ms), so each stage stays consistent.
+    pack: (f64, f64, f64, f64, f64),
+    /// Driver's road-load estimate at the reference [N]: depends on inputs only.
+    f_est: f64,
 }
 
 /// HEV components, present for the parallel model.
@@ -150,7 +155,6 @@ struct Electric {
     i_max: f64,
     v_cell_min: f64,
     v_cell_max: f64,
-    q_as: f64,
     soc_min: f64,
     soc_max: f64,
     ev_max_v: f64,
@@ -159,7 +163,8 @@ struct Electric {
     charge_gain_w: f64,
     min_state_s: f64,
     t_start: f64,
-    eta_start: f64,
+    inv_eta_start: f64,
+    inv_q_as: f64,
 }
 
 /// Which signal an index refers to.
@@ -222,6 +227,15 @@ pub struct Vehicle {
     m: f64,
     m_wheels: f64,
     w_idle: f64,
+    /// Per gear: input speed per vehicle speed [rad/m], 1/overall ratio, and the effective
+    /// mass with the clutch open / locked [kg] (precomputed: the hot loop does not divide).
+    kg: Vec<f64>,
+    inv_ig: Vec<f64>,
+    m_eff_tab: Vec<[f64; 2]>,
+    inv_m_eff_tab: Vec<[f64; 2]>,
+    inv_r: f64,
+    inv_lag: f64,
+    inv_je: f64,
     st: St,
 }
 
@@ -263,7 +277,7 @@ impl Vehicle {
         };
         let el = match (electric, &p.machine, &p.battery, &p.hev) {
             (Some((mc, cell)), Some(m), Some(b), Some(h)) => Some(Electric {
-                q_as: cell.capacity_ah * 3600.0 * b.cells_parallel as f64,
+                inv_q_as: 1.0 / (cell.capacity_ah * 3600.0 * b.cells_parallel as f64),
                 mc,
                 cell,
                 j_m: m.inertia_kg_m2,
@@ -280,7 +294,7 @@ impl Vehicle {
                 charge_gain_w: h.charge_gain_kw * 1e3,
                 min_state_s: h.min_engine_state_s,
                 t_start: h.starter_torque_nm,
-                eta_start: h.starter_efficiency,
+                inv_eta_start: 1.0 / h.starter_efficiency,
             }),
             _ => None,
         };
@@ -322,7 +336,24 @@ impl Vehicle {
             h: p.solver.step_s,
             out: Out::default(),
             ke0: 0.0,
+            pack: (0.0, 1.0, 1.0, 0.0, 0.0),
+            f_est: 0.0,
         };
+        let r = p.body.wheel_radius_m;
+        let kg: Vec<f64> = ratios.iter().map(|i| i / r).collect();
+        let inv_ig: Vec<f64> = ratios.iter().map(|i| 1.0 / i).collect();
+        let j_in = p.driveline.input_inertia_kg_m2 + el.as_ref().map_or(0.0, |e| e.j_m);
+        let m_eff_tab: Vec<[f64; 2]> = kg
+            .iter()
+            .map(|k| {
+                let open = m + m_wheels + j_in * k * k;
+                [open, open + e.inertia_kg_m2 * k * k]
+            })
+            .collect();
+        let inv_m_eff_tab: Vec<[f64; 2]> = m_eff_tab.iter().map(|m| [1.0 / m[0], 1.0 / m[1]]).collect();
+        let inv_r = 1.0 / r;
+        let inv_lag = 1.0 / e.torque_lag_s;
+        let inv_je = 1.0 / e.inertia_kg_m2;
         let mut v = Vehicle {
             name: name.to_string(),
             fingerprint,
@@ -337,6 +368,13 @@ impl Vehicle {
             m,
             m_wheels,
             w_idle,
+            kg,
+            inv_ig,
+            m_eff_tab,
+            inv_m_eff_tab,
+            inv_r,
+            inv_lag,
+            inv_je,
             st,
         };
         v.do_reset();
@@ -387,26 +425,19 @@ impl Vehicle {
         st.h = self.params.solver.step_s;
         let x = st.x;
         let d = st.d;
-        let inp = st.inp;
-        let mut dx = [0.0; NX];
-        self.st.out = self.deriv(&x, &d, &inp, 0.0, &mut dx);
+        self.refresh_out();
         self.st.ke0 = self.kinetic(&x, &d);
     }
 
     #[inline]
     fn k(&self, gear: usize) -> f64 {
-        self.ratios[gear - 1] / self.params.body.wheel_radius_m
+        self.kg[gear - 1]
     }
 
     /// Mass of everything that moves with the wheels (incl. reflected inertias).
     #[inline]
     fn m_eff(&self, d: &Disc) -> f64 {
-        let k = self.k(d.gear);
-        let mut j = self.params.driveline.input_inertia_kg_m2 + self.el.as_ref().map_or(0.0, |e| e.j_m);
-        if d.clutch == Clutch::Locked {
-            j += self.params.engine.inertia_kg_m2;
-        }
-        self.m + self.m_wheels + j * k * k
+        self.m_eff_tab[d.gear - 1][usize::from(d.clutch == Clutch::Locked)]
     }
 
     fn kinetic(&self, x: &X, d: &Disc) -> f64 {
@@ -419,16 +450,17 @@ impl Vehicle {
 
     #[inline]
     fn closed_throttle(&self, we: f64) -> f64 {
-        self.t_ct.eval(we) * (we / 10.0).clamp(0.0, 1.0)
+        self.t_ct.eval(we) * (we * 0.1).clamp(0.0, 1.0)
     }
 
     /// Battery pack open-circuit voltage, resistance and power limits at `soc`.
     #[inline]
     fn pack(&self, el: &Electric, soc: f64) -> (f64, f64, f64, f64, f64) {
         let s = soc.clamp(0.0, 1.0);
-        let voc = el.n_s * el.cell.ocv_v.eval(s);
-        let rd = el.n_s / el.n_p * el.cell.r_dis_ohm.eval(s);
-        let rc = el.n_s / el.n_p * el.cell.r_chg_ohm.eval(s);
+        let loc = el.cell.ocv_v.locate(s);
+        let voc = el.n_s * el.cell.ocv_v.at(loc);
+        let rd = el.n_s / el.n_p * el.cell.r_dis_ohm.at(loc);
+        let rc = el.n_s / el.n_p * el.cell.r_chg_ohm.at(loc);
         let i_dis = el.i_max.min((voc - el.n_s * el.v_cell_min).max(0.0) / rd);
         let p_max = (voc * i_dis - rd * i_dis * i_dis).min(0.999 * voc * voc / (4.0 * rd));
         let i_chg = el.i_max.min((el.n_s * el.v_cell_max - voc).max(0.0) / rc);
@@ -443,7 +475,7 @@ impl Vehicle {
     }
 
     /// The right-hand side: fills `dx`, returns the intermediate signals.
-    fn deriv(&self, x: &X, d: &Disc, inp: &Inputs, a_ff: f64, dx: &mut X) -> Out {
+    fn deriv<const FULL: bool>(&self, x: &X, d: &Disc, inp: &Inputs, a_ff: f64, dx: &mut X) -> Out {
         let p = &self.params;
         let b = &p.body;
         let v = x[V];
@@ -452,14 +484,14 @@ impl Vehicle {
         let r = b.wheel_radius_m;
         let ig = self.ratios[d.gear - 1];
         let w_in = v * k;
-        let w_w = v / r;
+        let w_w = v * self.inv_r;
         let locked = d.clutch == Clutch::Locked;
         let m_eff = self.m_eff(d);
         let running = d.engine == Engine::Run;
         let conv_aux = self.el.is_none();
 
         // road loads
-        let sv = (v / V_EPS).clamp(-1.0, 1.0);
+        let sv = (v * (1.0 / V_EPS)).clamp(-1.0, 1.0);
         let f_aero = 0.5 * b.air_density_kg_m3 * b.cd * b.frontal_area_m2 * v * v.abs();
         let f_roll = b.crr * self.m * G * inp.cos_a * sv;
         let f_grade = self.m * G * inp.sin_a;
@@ -468,21 +500,21 @@ impl Vehicle {
         // driver: feedforward (reference acceleration, road-load estimate) + PI
         let vr = inp.speed_ref;
         let e = vr - v;
-        let f_est = 0.5 * b.air_density_kg_m3 * b.cd * b.frontal_area_m2 * vr * vr.abs()
-            + b.crr * self.m * G * inp.cos_a * (vr / V_EPS).clamp(-1.0, 1.0)
-            + f_grade;
+        let f_est = self.st.f_est;
         let stopping = vr < 0.05;
         let mut f_dem = m_eff * a_ff + f_est + p.driver.kp_per_s * self.m * e + x[INT];
         if stopping && v.abs() < 0.5 {
             f_dem = f_dem.min(0.0);
         }
         // wheel torque demand → gearbox input torque demand (compensating the gearbox loss)
-        let sw = (w_w / W_EPS).clamp(-1.0, 1.0);
+        let sw = (w_w * (1.0 / W_EPS)).clamp(-1.0, 1.0);
         let gi = d.gear - 1;
-        let c0 = self.gb.c0_nm[gi].eval(w_w.abs());
-        let c1 = self.gb.c1[gi].eval(w_w.abs());
+        let gloc = self.gb.c0_nm[gi].locate(w_w.abs());
+        let c0 = self.gb.c0_nm[gi].at(gloc);
+        let c1 = self.gb.c1[gi].at(gloc);
         let t_out_dem = f_dem * r;
-        let t_in_req = (t_out_dem + sw * (c0 + c1 * t_out_dem.abs())) / ig;
+        let inv_ig = self.inv_ig[gi];
+        let t_in_req = (t_out_dem + sw * (c0 + c1 * t_out_dem.abs())) * inv_ig;
 
         // engine limits
         let t_ct = self.closed_throttle(we);
@@ -501,16 +533,17 @@ impl Vehicle {
         let mut p_start_el = 0.0;
         let mut t_start = 0.0;
         if let Some(el) = &self.el {
-            pack = self.pack(el, x[SOC]);
+            pack = self.st.pack;
             p_aux_el = p.aux_power_w;
             if d.engine == Engine::Crank {
                 t_start = el.t_start;
-                p_start_el = t_start * we / el.eta_start;
+                p_start_el = t_start * we * el.inv_eta_start;
             }
             if inp.em_en {
                 let wa = w_in.abs();
-                tm_hi = el.mc.max_torque_nm.eval(wa);
-                tm_lo = el.mc.min_torque_nm.eval(wa);
+                let mloc = el.mc.max_torque_nm.locate(wa);
+                tm_hi = el.mc.max_torque_nm.at(mloc);
+                tm_lo = el.mc.min_torque_nm.at(mloc);
                 if wa > el.mc.speed_max_rad_s {
                     tm_hi = 0.0;
                     tm_lo = 0.0;
@@ -565,7 +598,7 @@ impl Vehicle {
                 } else {
                     t_in_req.clamp(0.0, p.driveline.clutch_max_torque_nm)
                 };
-                t_cl = tcl_cmd * (slip / SLIP_FULL).clamp(-1.0, 1.0) + p.driveline.clutch_slip_gain_nm_s * slip;
+                t_cl = tcl_cmd * (slip * (1.0 / SLIP_FULL)).clamp(-1.0, 1.0) + p.driveline.clutch_slip_gain_nm_s * slip;
                 t_cl = t_cl.clamp(-p.driveline.clutch_max_torque_nm, p.driveline.clutch_max_torque_nm);
                 let pedal = (t_in_req / self.eng.peak_torque_nm.max(1.0)).clamp(0.0, 1.0);
                 let w_launch = self.w_idle + p.driveline.launch_rpm_above_idle * RPM * pedal;
@@ -620,9 +653,8 @@ impl Vehicle {
             let disc = (voc * voc - 4.0 * rr * p_bus).max(0.0);
             i_batt = 2.0 * p_bus / (voc + disc.sqrt());
             v_batt = voc - rr * i_batt;
-            let i_cell = i_batt / el.n_p;
             let eta = if i_batt < 0.0 { el.cell.coulombic_eff } else { 1.0 };
-            soc_dot = -i_cell * eta / (el.q_as / el.n_p);
+            soc_dot = -i_batt * eta * el.inv_q_as;
             dx[E_BATT] = voc * i_batt;
             dx[L_BATT] = rr * i_batt * i_batt;
             // the bus balance: p_bus = p_el + aux + starter; losses of the machine:
@@ -655,7 +687,7 @@ impl Vehicle {
         };
         let t_out_nom = ig * t_in;
         let l_gb = c0 + c1 * t_out_nom.abs();
-        let f_pt = (t_out_nom - sw * l_gb) / r;
+        let f_pt = (t_out_nom - sw * l_gb) * self.inv_r;
         let f_brk_max = if inp.brk_en { 1.0 * self.m * G } else { 0.0 };
         let mut f_brk = if f_dem < f_pt { (f_pt - f_dem).max(0.0) } else { 0.0 };
         if f_dem > 0.0 && own {
@@ -670,15 +702,8 @@ impl Vehicle {
         let f_w = f_pt - f_brk_s;
 
         // power limitation and pedals
-        let f_max_pt = (ig
-            * (if running {
-                self.eng.max_torque_nm.eval(we.max(w_in))
-            } else {
-                0.0
-            } + tm_hi)
-            - sw * c0)
-            / r;
-        let accel = if f_dem > 0.0 {
+        let f_max_pt = (ig * (if running { t_max } else { 0.0 } + tm_hi) - sw * c0) / r;
+        let accel = if FULL && f_dem > 0.0 {
             (f_dem / f_max_pt.max(1.0)).clamp(0.0, 1.0)
         } else {
             0.0
@@ -689,20 +714,19 @@ impl Vehicle {
         let brake_sat = f_dem < 0.0 && f_w > f_dem + 20.0 && f_brk >= f_brk_max;
 
         // dynamics
-        let a = (f_w - f_road) / m_eff;
+        let a = (f_w - f_road) * self.inv_m_eff_tab[d.gear - 1][usize::from(locked)];
         dx[V] = a;
         let slip = we - w_in;
         if locked {
             dx[WE] = a * k;
         } else {
-            let j_e = p.engine.inertia_kg_m2;
-            let mut dw = (te + t_start - t_aux - t_cl) / j_e;
+            let mut dw = (te + t_start - t_aux - t_cl) * self.inv_je;
             if x[WE] <= 0.0 && dw < 0.0 {
                 dw = 0.0;
             }
             dx[WE] = dw;
         }
-        dx[TE] = (te_cmd - x[TE]) / p.engine.torque_lag_s;
+        dx[TE] = (te_cmd - x[TE]) * self.inv_lag;
         let windup = (power_limited && e > 0.0) || (brake_sat && e < 0.0) || (stopping && v.abs() < 0.5);
         dx[INT] = if windup { 0.0 } else { p.driver.ki_per_s2 * self.m * e };
         dx[SOC] = soc_dot + inp.soc_dist;
@@ -743,7 +767,8 @@ impl Vehicle {
     }
 
     /// Discrete events: gear, clutch, engine on/off, fuel cut. Called between internal steps.
-    fn events(&mut self) {
+    fn events(&mut self) -> bool {
+        let d_before = self.st.d;
         let p = &self.params;
         let (up_rpm, down_rpm, min_shift) = (
             p.driveline.upshift_rpm,
@@ -901,6 +926,7 @@ impl Vehicle {
         }
         self.st.x = xs;
         self.st.d = d;
+        d != d_before
     }
 
     /// Change gear: the clutch opens (the engine runs free and re-synchronises by slipping),
@@ -929,35 +955,33 @@ impl Vehicle {
     }
 
     /// One RK4 step of length h with the discrete state frozen.
-    fn rk4(&self, x: &mut X, h: f64) {
+    fn rk4(&self, x: &mut X, h: f64, k1: &X) {
         let d = self.st.d;
         let inp = self.st.inp;
         let a = self.st.a_ff;
-        let mut k1 = [0.0; NX];
         let mut k2 = [0.0; NX];
         let mut k3 = [0.0; NX];
         let mut k4 = [0.0; NX];
         let mut y = [0.0; NX];
-        self.deriv(x, &d, &inp, a, &mut k1);
         for i in 0..NX {
             y[i] = x[i] + 0.5 * h * k1[i];
         }
-        self.deriv(&y, &d, &inp, a, &mut k2);
+        self.deriv::<false>(&y, &d, &inp, a, &mut k2);
         for i in 0..NX {
             y[i] = x[i] + 0.5 * h * k2[i];
         }
-        self.deriv(&y, &d, &inp, a, &mut k3);
+        self.deriv::<false>(&y, &d, &inp, a, &mut k3);
         for i in 0..NX {
             y[i] = x[i] + h * k3[i];
         }
-        self.deriv(&y, &d, &inp, a, &mut k4);
+        self.deriv::<false>(&y, &d, &inp, a, &mut k4);
         for i in 0..NX {
             x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
         }
     }
 
     /// One attempted Dormand–Prince 5(4) step; returns the error norm (≤ 1 accepted).
-    fn dopri(&self, x: &X, h: f64, out: &mut X) -> f64 {
+    fn dopri(&self, x: &X, h: f64, k1: &X, out: &mut X, k7: &mut X, o7: &mut Out) -> f64 {
         const C: [[f64; 6]; 6] = [
             [1.0 / 5.0, 0.0, 0.0, 0.0, 0.0, 0.0],
             [3.0 / 40.0, 9.0 / 40.0, 0.0, 0.0, 0.0, 0.0],
@@ -1001,7 +1025,7 @@ impl Vehicle {
         let a = self.st.a_ff;
         let mut k = [[0.0; NX]; 7];
         let mut y = [0.0; NX];
-        self.deriv(x, &d, &inp, a, &mut k[0]);
+        k[0] = *k1;
         for s in 0..6 {
             for i in 0..NX {
                 let mut acc = 0.0;
@@ -1010,11 +1034,17 @@ impl Vehicle {
                 }
                 y[i] = x[i] + h * acc;
             }
-            let (head, tail) = k.split_at_mut(s + 1);
-            let _ = head;
-            self.deriv(&y, &d, &inp, a, &mut tail[0]);
+            let o = if s == 5 {
+                self.deriv::<true>(&y, &d, &inp, a, &mut k[s + 1])
+            } else {
+                self.deriv::<false>(&y, &d, &inp, a, &mut k[s + 1])
+            };
+            if s == 5 {
+                *o7 = o;
+            }
         }
         *out = y;
+        *k7 = k[6];
         let s = &self.params.solver;
         const NOMINAL: [f64; N_DYN] = [1.0, 10.0, 10.0, 100.0, 1.0];
         let mut err: f64 = 0.0;
@@ -1040,12 +1070,25 @@ impl Vehicle {
         }
     }
 
+    /// Recompute the per-step caches (battery pack at the current soc, road-load estimate).
+    fn refresh_caches(&mut self) {
+        if let Some(el) = &self.el {
+            self.st.pack = self.pack(el, self.st.x[SOC]);
+        }
+        let b = &self.params.body;
+        let vr = self.st.inp.speed_ref;
+        self.st.f_est = 0.5 * b.air_density_kg_m3 * b.cd * b.frontal_area_m2 * vr * vr.abs()
+            + b.crr * self.m * G * self.st.inp.cos_a * (vr / V_EPS).clamp(-1.0, 1.0)
+            + self.m * G * self.st.inp.sin_a;
+    }
+
     fn refresh_out(&mut self) {
+        self.refresh_caches();
         let x = self.st.x;
         let d = self.st.d;
         let inp = self.st.inp;
         let mut dx = [0.0; NX];
-        self.st.out = self.deriv(&x, &d, &inp, self.st.a_ff, &mut dx);
+        self.st.out = self.deriv::<true>(&x, &d, &inp, self.st.a_ff, &mut dx);
     }
 
     fn do_step(&mut self, dt: f64) -> ModelResult<()> {
@@ -1056,31 +1099,46 @@ impl Vehicle {
         self.st.a_ff = ((self.st.inp.speed_ref - self.st.v_ref_prev) / dt).clamp(-ff, ff);
         self.st.v_ref_prev = self.st.inp.speed_ref;
         let t_end = self.st.t + dt;
+        self.refresh_caches();
         let solver = self.params.solver.clone();
         let mut guard = 0usize;
+        // k1 = f(x) at the current state; it also gives the outputs the events read. DOPRI's
+        // last stage is f at the new state (FSAL) and is reused as the next k1.
+        let mut k1 = [0.0; NX];
+        let mut have_k1 = false;
         while self.st.t < t_end - 1e-12 {
             guard += 1;
             if guard > 10_000_000 {
                 return Err(ModelError::new(format!("solver stalled at t = {} s", self.st.t)));
             }
-            self.refresh_out();
-            self.events();
+            if let Some(el) = &self.el {
+                self.st.pack = self.pack(el, self.st.x[SOC]);
+            }
+            if !have_k1 {
+                self.st.out = self.deriv::<true>(&self.st.x, &self.st.d, &self.st.inp, self.st.a_ff, &mut k1);
+            }
+            if self.events() {
+                self.st.out = self.deriv::<true>(&self.st.x, &self.st.d, &self.st.inp, self.st.a_ff, &mut k1);
+            }
+            have_k1 = false;
             let rem = t_end - self.st.t;
             match solver.method {
                 SolverKind::Rk4 => {
                     let n = (rem / solver.step_s - 1e-9).ceil().max(1.0);
                     let h = rem / n;
                     let mut x = self.st.x;
-                    self.rk4(&mut x, h);
+                    self.rk4(&mut x, h, &k1);
                     self.st.x = x;
                     self.st.t += h;
                 }
                 SolverKind::Dopri => {
                     let mut h = self.st.h.min(solver.max_step_s).min(rem);
                     let mut y = [0.0; NX];
+                    let mut k7 = [0.0; NX];
+                    let mut o7 = Out::default();
                     let mut tries = 0;
                     loop {
-                        let err = self.dopri(&self.st.x, h, &mut y);
+                        let err = self.dopri(&self.st.x, h, &k1, &mut y, &mut k7, &mut o7);
                         tries += 1;
                         if err <= 1.0 || h <= 1e-6 || tries > 50 {
                             let fac = if err > 0.0 { 0.9 * err.powf(-0.2) } else { 5.0 };
@@ -1091,6 +1149,12 @@ impl Vehicle {
                     }
                     self.st.x = y;
                     self.st.t += h;
+                    // FSAL, unless the state is adjusted below (locked engine speed re-tied)
+                    if self.st.d.clutch != Clutch::Locked && self.st.x[WE] >= 0.0 {
+                        k1 = k7;
+                        self.st.out = o7;
+                        have_k1 = true;
+                    }
                 }
             }
             self.after_substep();
