@@ -143,10 +143,13 @@ pub fn model_description_xml(
         xml_escape(source),
         env!("CARGO_PKG_VERSION")
     ));
+    // FMU states are the model's own snapshots held in memory: gettable and
+    // settable when the model can save its state, never serializable.
     x.push_str(&format!(
         "  <CoSimulation modelIdentifier=\"{identifier}\" canHandleVariableCommunicationStepSize=\"true\" \
-         canGetAndSetFMUstate=\"true\" canSerializeFMUstate=\"false\" canNotUseMemoryManagementFunctions=\"true\" \
-         canBeInstantiatedOnlyOncePerProcess=\"false\"/>\n"
+         canGetAndSetFMUstate=\"{}\" canSerializeFMUstate=\"false\" canNotUseMemoryManagementFunctions=\"true\" \
+         canBeInstantiatedOnlyOncePerProcess=\"false\"/>\n",
+        model.can_save_state()
     ));
     if !units.is_empty() {
         x.push_str("  <UnitDefinitions>\n");
@@ -278,15 +281,18 @@ pub fn export_fmu(opts: &ExportOptions) -> Result<ExportSummary> {
     })
 }
 
-/// Find the capsimo-fmu shared library next to the running executable (or
-/// one directory up, for test binaries in `target/*/deps`).
+/// Find the capsimo-fmu shared library next to the running executable, in
+/// its `deps/` folder (where `cargo test` puts it), or one folder up (for
+/// test binaries that themselves live in `target/*/deps`).
 pub fn locate_library() -> Option<PathBuf> {
     let exe = std::env::current_exe().ok()?;
     let dir = exe.parent()?;
     let name = "libcapsimo_fmu.so";
-    [dir.join(name), dir.parent().map(|p| p.join(name)).unwrap_or_default()]
-        .into_iter()
-        .find(|p| p.is_file())
+    let mut candidates = vec![dir.join(name), dir.join("deps").join(name)];
+    if let Some(up) = dir.parent() {
+        candidates.push(up.join(name));
+    }
+    candidates.into_iter().find(|p| p.is_file())
 }
 
 /// Where [`locate_library`] looks first, for error messages.

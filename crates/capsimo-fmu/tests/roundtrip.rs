@@ -217,6 +217,23 @@ fn exported_parallel_hev_matches_the_builtin_bit_for_bit() {
             );
         }
     }
+    // fmi2GetFMUstate / fmi2SetFMUstate replay the same trajectory exactly.
+    assert!(fmu.co_simulation().can_get_and_set_fmu_state);
+    let snap = a.save_state().unwrap();
+    let run = |a: &mut capsimo_fmi::FmuInstance| -> Vec<u64> {
+        (0..20)
+            .flat_map(|k| {
+                a.set(vr, 8.0 + k as f64 * 0.2).unwrap();
+                a.step(0.1).unwrap();
+                (0..names.len())
+                    .map(|i| a.get(i).unwrap().to_bits())
+                    .collect::<Vec<_>>()
+            })
+            .collect()
+    };
+    let first = run(&mut a);
+    a.restore_state(&snap).unwrap();
+    assert_eq!(run(&mut a), first);
 }
 
 #[test]
