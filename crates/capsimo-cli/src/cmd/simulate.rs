@@ -217,7 +217,11 @@ pub fn run(args: Args) -> Result<()> {
         Some(v) => v.iter().map(|x| *x > 0.5).collect(),
         None => vec![false; run.time_s.len()],
     };
-    let power_limited_s: f64 = (1..run.time_s.len()).filter(|&i| limited[i]).map(|i| dt[i - 1]).sum();
+    let power_limited_s: f64 = 0.0
+        + (1..run.time_s.len())
+            .filter(|&i| limited[i])
+            .map(|i| dt[i - 1])
+            .sum::<f64>();
     let err: Vec<f64> = run
         .v_ref_mps
         .iter()
