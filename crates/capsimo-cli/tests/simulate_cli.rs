@@ -1,4 +1,5 @@
 //! `capsimo simulate` and `capsimo check-model` run as a binary on temporary folders.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -227,9 +228,7 @@ fn bad_input_is_a_clear_error() {
         "{}",
         stderr(&o)
     );
-    for o in [&o] {
-        assert!(!stderr(o).contains("panicked"));
-    }
+    assert!(!stderr(&o).contains("panicked"));
 }
 
 #[test]

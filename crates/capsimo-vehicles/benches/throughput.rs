@@ -1,6 +1,7 @@
 //! Throughput of the built-in vehicles: simulated seconds per wall-clock second for one
 //! instance of each model on each solver, driving the WLTC class 3b reference at 0.1 s
 //! communication steps. Criterion's "elements/s" is the real-time factor.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
 
 use capsimo::cycle::DriveCycle;
 use capsimo::model::DynamicModel;

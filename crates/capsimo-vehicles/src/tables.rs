@@ -207,8 +207,11 @@ fn axis(v: &[f64]) -> Vec<f64> {
     a
 }
 
+/// Axes and values (`z[ix * ny + iy]`) of a 2-D grid.
+type Grid2 = (Vec<f64>, Vec<f64>, Vec<f64>);
+
 /// Read a full tensor grid `value(x, y)` from long-format columns.
-fn grid2(csv: &Csv, xc: &[f64], yc: &[f64], vc: &[f64]) -> Result<(Vec<f64>, Vec<f64>, Vec<f64>), Error> {
+fn grid2(csv: &Csv, xc: &[f64], yc: &[f64], vc: &[f64]) -> Result<Grid2, Error> {
     let xa = axis(xc);
     let ya = axis(yc);
     let mut z = vec![f64::NAN; xa.len() * ya.len()];

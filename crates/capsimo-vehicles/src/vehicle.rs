@@ -120,10 +120,7 @@ struct Out {
     accel: f64,
     brake_pedal: f64,
     slip: f64,
-    t_cl: f64,
     power_limited: bool,
-    tm_max: f64,
-    t_ct: f64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -759,10 +756,7 @@ impl Vehicle {
             accel,
             brake_pedal: if f_brk_max > 0.0 { f_brk / f_brk_max } else { 0.0 },
             slip: if locked { 0.0 } else { slip },
-            t_cl,
             power_limited,
-            tm_max: tm_hi,
-            t_ct,
         }
     }
 
@@ -817,11 +811,7 @@ impl Vehicle {
                 Engine::Crank | Engine::Run if !want && dwell_ok => {
                     d.engine = Engine::Off;
                     d.t_engine_change = t;
-                    if d.clutch == Clutch::Locked {
-                        d.clutch = Clutch::Open;
-                    } else {
-                        d.clutch = Clutch::Open;
-                    }
+                    d.clutch = Clutch::Open;
                 }
                 Engine::Crank if self.st.x[WE] >= 0.8 * self.w_idle => {
                     d.engine = Engine::Run;

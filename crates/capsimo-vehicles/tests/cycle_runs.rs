@@ -1,4 +1,5 @@
 //! Whole-cycle runs of the built-in vehicles through `capsimo::sim::run_cycle`.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
 
 use capsimo::cycle::DriveCycle;
 use capsimo::model::BoundModel;

@@ -150,7 +150,7 @@ pub fn run_cycle(model: &mut BoundModel, cycle: &DriveCycle, opts: &CycleRunOpti
             .collect(),
         ..CycleRun::default()
     };
-    let mut record = |model: &BoundModel, run: &mut CycleRun, t: f64, vr: f64| -> Result<()> {
+    let record = |model: &BoundModel, run: &mut CycleRun, t: f64, vr: f64| -> Result<()> {
         run.time_s.push(t);
         run.v_ref_mps.push(vr);
         run.v_w_mps.push(model.get(Role::WheelSpeed)?);
