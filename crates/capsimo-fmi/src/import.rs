@@ -215,6 +215,12 @@ impl Fmu {
         Some(InterfaceSpec::identity(&roles))
     }
 
+    /// Identity of instances made with `starts`: the start values change
+    /// behaviour, so they are part of the fingerprint (map caches key on it).
+    pub fn identity_with(&self, starts: &[(String, f64)]) -> ModelIdentity {
+        identity_for(&self.shared.md.model_name, &self.shared.fingerprint, starts)
+    }
+
     /// Identity of the FMU: model name and a SHA-256 of the .fmu file.
     pub fn identity(&self) -> ModelIdentity {
         ModelIdentity {
@@ -314,6 +320,7 @@ impl Fmu {
         sh.live.fetch_add(1, Ordering::SeqCst);
         static NEXT_UID: AtomicU64 = AtomicU64::new(1);
         let mut inst = FmuInstance {
+            identity: self.identity_with(&opts.starts),
             fmu: self.clone(),
             comp,
             mode: Mode::Instantiated,
@@ -332,6 +339,26 @@ impl Fmu {
         };
         inst.initialize()?;
         Ok(inst)
+    }
+}
+
+/// Identity of an FMU instance: the model name, and the file's SHA-256 alone
+/// without start values, or a SHA-256 of it and the start values (in the
+/// order given) with them.
+pub fn identity_for(model_name: &str, file_fingerprint: &str, starts: &[(String, f64)]) -> ModelIdentity {
+    let fingerprint = if starts.is_empty() {
+        file_fingerprint.to_string()
+    } else {
+        let mut h = Sha256::new();
+        h.update(file_fingerprint.as_bytes());
+        for (n, v) in starts {
+            h.update(format!("\n{n}={v:?}").as_bytes());
+        }
+        hex(&h.finalize())
+    };
+    ModelIdentity {
+        name: model_name.to_string(),
+        fingerprint,
     }
 }
 
@@ -463,6 +490,7 @@ enum SnapshotData {
 /// Communication points are t_base + k·h with k counted, never accumulated;
 /// a new step size starts a new base at the current time.
 pub struct FmuInstance {
+    identity: ModelIdentity,
     fmu: Fmu,
     comp: Fmi2Component,
     mode: Mode,
@@ -818,7 +846,7 @@ fn model_err(e: FmiError) -> ModelError {
 
 impl DynamicModel for FmuInstance {
     fn identity(&self) -> ModelIdentity {
-        self.fmu.identity()
+        self.identity.clone()
     }
 
     fn signals(&self) -> &[SignalInfo] {
@@ -951,7 +979,7 @@ impl FmuFactory {
 
 impl ModelFactory for FmuFactory {
     fn identity(&self) -> ModelIdentity {
-        self.fmu.identity()
+        self.fmu.identity_with(&self.opts.starts)
     }
 
     fn create(&self) -> ModelResult<Box<dyn DynamicModel>> {

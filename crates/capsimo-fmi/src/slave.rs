@@ -713,3 +713,19 @@ pub extern "C" fn fmi2GetBooleanStatus(c: Fmi2Component, _k: i32, _v: *mut Fmi2B
 pub extern "C" fn fmi2GetStringStatus(c: Fmi2Component, _k: i32, _v: *mut Fmi2String) -> Fmi2Status {
     status_query(c, "fmi2GetStringStatus")
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resource_uris_decode_to_the_directory() {
+        let dir = std::path::Path::new("/tmp/a dir/ü%x/resources");
+        let uri = crate::import::file_uri(dir);
+        assert!(uri.starts_with("file:///tmp/a%20dir/"), "{uri}");
+        assert_eq!(resource_dir(&uri).unwrap(), dir);
+        assert_eq!(resource_dir("file:/x/y").unwrap(), PathBuf::from("/x/y"));
+        assert_eq!(resource_dir("file://localhost/x").unwrap(), PathBuf::from("/x"));
+        assert!(resource_dir("http://x/y").is_none());
+    }
+}

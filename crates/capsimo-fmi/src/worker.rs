@@ -10,7 +10,7 @@
 //! or `err MESSAGE`. Reals are written in shortest round-trip form, so values
 //! cross the pipe exactly.
 
-use crate::import::{fingerprint_of, read_description, signals_of};
+use crate::import::{fingerprint_of, identity_for, read_description, signals_of};
 use crate::{FmiError, Fmu, InstanceOptions, Result};
 use capsimo::model::{
     DynamicModel, InterfaceSpec, ModelError, ModelFactory, ModelIdentity, ModelResult, SavedState, SignalInfo,
@@ -150,10 +150,7 @@ impl WorkerInstance {
         let mut w = WorkerInstance {
             fmu_path: fmu_path.to_path_buf(),
             name: md.model_name.clone(),
-            identity: ModelIdentity {
-                name: md.model_name.clone(),
-                fingerprint: fingerprint_of(&bytes),
-            },
+            identity: identity_for(&md.model_name, &fingerprint_of(&bytes), starts),
             signals,
             command: command.clone(),
             starts: starts.to_vec(),
@@ -376,11 +373,8 @@ impl WorkerFactory {
         Ok(WorkerFactory {
             fmu_path: fmu_path.to_path_buf(),
             command,
+            identity: identity_for(&md.model_name, &fingerprint_of(&bytes), &starts),
             starts,
-            identity: ModelIdentity {
-                name: md.model_name,
-                fingerprint: fingerprint_of(&bytes),
-            },
             spec,
         })
     }

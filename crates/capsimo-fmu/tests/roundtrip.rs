@@ -77,6 +77,11 @@ fn start_values_and_fixed_parameters() {
         ..Default::default()
     };
     let mut a = fmu.instantiate(&opts).unwrap();
+    // Start values change behaviour, so they change the identity (map caches key on it).
+    let plain = fmu.instantiate(&InstanceOptions::default()).unwrap();
+    assert_eq!(plain.identity(), fmu.identity());
+    assert_ne!(a.identity().fingerprint, plain.identity().fingerprint);
+    assert_eq!(a.identity().name, "test:first-order");
     assert_eq!(a.get(sig::SOC).unwrap(), 0.4);
     assert_eq!(a.get(sig::SPEED_REF).unwrap(), 5.0);
     // A fixed parameter set while stepping takes effect at the next reset.
