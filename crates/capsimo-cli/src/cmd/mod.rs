@@ -1,9 +1,9 @@
 //! One module per subcommand; each has an `Args` (clap) and a `run`.
 
-pub mod cycles;
-pub mod simplify;
-pub mod fmu;
-pub mod simulate;
 pub mod check_model;
+pub mod cycles;
+pub mod fmu;
 pub mod optimize;
 pub mod run;
+pub mod simplify;
+pub mod simulate;
