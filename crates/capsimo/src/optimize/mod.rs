@@ -165,9 +165,28 @@ impl DpSetup {
     }
 }
 
-/// Translates a DP failure into the library error, naming the constraint and the step.
-fn dp_error(e: DpError, stages: &[Stage], setup: &DpSetup) -> Error {
+/// Translates a DP failure into the library error, naming the constraint and
+/// the step. `forward` says whether it came from the forward pass from soc_0.
+fn dp_error(e: DpError, stages: &[Stage], setup: &DpSetup, forward: bool) -> Error {
     match e {
+        DpError::Infeasible { stage, .. } if forward => {
+            let t = stages
+                .get(stage)
+                .map_or_else(|| stages.last().map_or(0.0, |s| s.t_s + s.dt_s), |s| s.t_s);
+            Error::Infeasible {
+                step: stage,
+                time_s: t,
+                constraint: "soc(t_f) = soc_f (19e) from soc(t_0) = soc_0 (19d) within [soc_min, soc_max] (19f)"
+                    .to_string(),
+                message: format!(
+                    "the final soc {} cannot be reached from soc_0 = {} inside [{}, {}]: the splits available from soc_0 lose the way to it here",
+                    setup.final_soc.target(),
+                    setup.soc_initial,
+                    setup.soc_min,
+                    setup.soc_max
+                ),
+            }
+        }
         DpError::Infeasible { stage, stages: n } => {
             let t = stages
                 .get(stage)
@@ -249,11 +268,11 @@ pub fn optimize_parallel(stages: &[Stage], fuel: &dyn FuelMap, em: &dyn SocMap, 
         p: &p,
         nu: p.max_controls(),
     };
-    let sol =
-        backward_1d(&kernel, &grid, &setup.final_soc.terminal(grid.step())).map_err(|e| dp_error(e, stages, setup))?;
+    let sol = backward_1d(&kernel, &grid, &setup.final_soc.terminal(grid.step()))
+        .map_err(|e| dp_error(e, stages, setup, false))?;
     let traj = sol
         .forward(&kernel, setup.soc_initial)
-        .map_err(|e| dp_error(e, stages, setup))?;
+        .map_err(|e| dp_error(e, stages, setup, true))?;
     let mut f_em_n: Vec<f64> = traj
         .u
         .iter()
