@@ -8,25 +8,30 @@
 use crate::Error;
 
 /// Linear interpolation on a uniform 1-D grid; clamps outside the range.
+/// Each cell stores its left value and its increment, so an evaluation reads one pair.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Uniform1 {
     x0: f64,
     inv_dx: f64,
-    y: Vec<f64>,
+    last: f64,
+    cells: Vec<[f64; 2]>,
 }
 
 impl Uniform1 {
     /// Resample the piecewise-linear function through (`xs`, `ys`) (strictly
-    /// increasing `xs`) onto `n` uniform points from `xs[0]` to the last x.
+    /// increasing `xs`) onto `n` ≥ 2 uniform points from `xs[0]` to the last x.
     pub fn resample(xs: &[f64], ys: &[f64], n: usize) -> Self {
+        let n = n.max(2);
         let x0 = xs[0];
         let x1 = xs[xs.len() - 1];
         let dx = (x1 - x0) / (n - 1) as f64;
-        let y = (0..n).map(|k| pwl(xs, ys, x0 + dx * k as f64)).collect();
+        let y: Vec<f64> = (0..n).map(|k| pwl(xs, ys, x0 + dx * k as f64)).collect();
+        let cells = y.windows(2).map(|w| [w[0], w[1] - w[0]]).collect();
         Uniform1 {
             x0,
             inv_dx: 1.0 / dx,
-            y,
+            last: (n - 2) as f64,
+            cells,
         }
     }
 
@@ -38,17 +43,19 @@ impl Uniform1 {
     /// Cell index and fraction of `x`, reusable by every table on the same grid.
     #[inline]
     pub fn locate(&self, x: f64) -> (usize, f64) {
-        let n = self.y.len();
-        let s = ((x - self.x0) * self.inv_dx).clamp(0.0, (n - 1) as f64);
-        let i = (s as usize).min(n - 2);
+        let s = ((x - self.x0) * self.inv_dx).clamp(0.0, self.last + 1.0);
+        let i = s.min(self.last);
+        let i = i as usize;
         (i, s - i as f64)
     }
 
     /// Value at a location from [`Uniform1::locate`] of a table on the same grid.
     #[inline]
     pub fn at(&self, (i, f): (usize, f64)) -> f64 {
-        let a = self.y[i];
-        a + f * (self.y[i + 1] - a)
+        match self.cells.get(i) {
+            Some(c) => c[0] + f * c[1],
+            None => f64::NAN,
+        }
     }
 }
 
@@ -96,12 +103,11 @@ impl Uniform2 {
         let fx = sx - i as f64;
         let fy = sy - j as f64;
         let k = i * self.ny + j;
-        let z00 = self.z[k];
-        let z01 = self.z[k + 1];
-        let z10 = self.z[k + self.ny];
-        let z11 = self.z[k + self.ny + 1];
-        let a = z00 + fy * (z01 - z00);
-        let b = z10 + fy * (z11 - z10);
+        let (Some(r0), Some(r1)) = (self.z.get(k..k + 2), self.z.get(k + self.ny..k + self.ny + 2)) else {
+            return f64::NAN;
+        };
+        let a = r0[0] + fy * (r0[1] - r0[0]);
+        let b = r1[0] + fy * (r1[1] - r1[0]);
         a + fx * (b - a)
     }
 }
