@@ -54,7 +54,7 @@ fn run(cache: Option<&Path>, obs: &dyn Observer) -> capsimo::Result<SimplifyOutc
 }
 
 fn bits(q: &QuasiStaticMap) -> Vec<u64> {
-    let l = q.limits.as_ref().unwrap();
+    let l = q.limits.as_ref().expect("maps carry limits");
     q.map
         .data()
         .iter()
@@ -68,7 +68,7 @@ fn journal_lines(dir: &Path) -> usize {
     let mut n = 0;
     for e in walk(dir) {
         if e.extension().is_some_and(|x| x == "jsonl") {
-            n += std::fs::read_to_string(&e).unwrap().lines().count();
+            n += std::fs::read_to_string(&e).expect("journal readable").lines().count();
         }
     }
     n
@@ -76,8 +76,8 @@ fn journal_lines(dir: &Path) -> usize {
 
 fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
     let mut out = Vec::new();
-    for e in std::fs::read_dir(dir).unwrap() {
-        let p = e.unwrap().path();
+    for e in std::fs::read_dir(dir).expect("cache dir readable") {
+        let p = e.expect("dir entry").path();
         if p.is_dir() {
             out.extend(walk(&p));
         } else {

@@ -39,7 +39,7 @@ fn cycle() -> DriveCycle {
         })
         .collect();
     let n = t.len();
-    DriveCycle::new("toy", t, v, vec![0.0; n]).unwrap()
+    DriveCycle::new("toy", t, v, vec![0.0; n]).expect("valid cycle")
 }
 
 fn run(s: &SimplifySettings, c: Option<&DriveCycle>) -> SimplifyOutcome {
@@ -53,7 +53,7 @@ fn run(s: &SimplifySettings, c: Option<&DriveCycle>) -> SimplifyOutcome {
         cache_dir: None,
         compare_fixed_stop: false,
     };
-    generate(&job, &Silent).unwrap()
+    generate(&job, &Silent).expect("generation succeeds")
 }
 
 #[test]

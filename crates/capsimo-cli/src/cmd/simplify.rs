@@ -144,7 +144,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let configs: Vec<&Configuration> = study
         .configurations
         .iter()
-        .filter(|c| args.config.as_ref().map_or(true, |n| &c.name == n))
+        .filter(|c| match &args.config {
+            Some(n) => &c.name == n,
+            None => true,
+        })
         .filter(|c| c.model.is_some())
         .collect();
     if configs.is_empty() {

@@ -21,16 +21,22 @@ const MAX_FORCE_CORRECTIONS: usize = 4;
 /// Fraction of the force step within which the measured F_w counts as on the grid.
 const FORCE_LAND_FRACTION: f64 = 0.01;
 /// A point whose F_w is still further than this fraction of the force step
-/// from its grid value after the corrections counts as outside: the force has
-/// saturated (the paper's half-step rule would keep such points, with values
-/// of a neighbouring force, when the grid is coarse).
+/// from its grid value after the corrections is not kept (the paper's
+/// half-step rule would keep such points, with values of a neighbouring force,
+/// when the grid is coarse).
 const FORCE_ACCEPT_FRACTION: f64 = 0.1;
 /// Likewise for v_w against the speed reference: the model's own driver holds
 /// the speed exactly unless the powertrain saturates, so a larger miss means
 /// the point is outside (stricter than the paper's half step, same reason).
 const SPEED_ACCEPT_FRACTION: f64 = 0.1;
-/// A chain gives up after unsettled points spanning this much force in a row [N].
-const UNSETTLED_SPAN_TO_STOP_N: f64 = 2000.0;
+/// A chain gives up after unsettled points spanning this share of the force
+/// range in a row (an engine's fuel-cut zone spans up to its drag force, which
+/// can exceed 1 kN at the wheels in first gear).
+const UNSETTLED_SPAN_TO_STOP_FRACTION: f64 = 0.25;
+/// Inside a run of unsettled points the cap is cut by this factor: the limit
+/// cycle that kept the previous point from settling usually persists, and each
+/// such point would otherwise cost the full cap.
+const UNSETTLED_RUN_CAP_DIVISOR: usize = 4;
 /// Consecutive unreachable speeds (after a reachable one) that end a chain.
 const UNREACHABLE_SPEEDS_TO_STOP: usize = 2;
 
@@ -201,7 +207,7 @@ impl<'a> ChainRunner<'a> {
                 continue;
             }
             // The anchor: the settled zero-load point of this speed, where the road load is measured.
-            let anchor = self.settle(v_ref, 0.0, false)?;
+            let anchor = self.settle(v_ref, 0.0, false, false)?;
             let (f_road, ok) = match anchor {
                 Settle::Steady { v, f, .. } => (f, (v - v_ref).abs() <= 0.5 * grid.speed_step_mps),
                 _ => (f64::NAN, false),
@@ -223,14 +229,14 @@ impl<'a> ChainRunner<'a> {
                 Some(s) => self.m.restore_state(s)?,
                 // Without snapshots, go back to the zero-load point by simulating.
                 None => {
-                    self.settle(v_ref, 0.0, false)?;
+                    self.settle(v_ref, 0.0, false, false)?;
                 }
             }
             let lo = self.run_points(chain, vi, f_road, (0..zf).rev().collect(), prior, &mut out)?;
             match &saved {
                 Some(s) => self.m.restore_state(s)?,
                 None => {
-                    self.settle(v_ref, 0.0, false)?;
+                    self.settle(v_ref, 0.0, false, false)?;
                 }
             }
             out.ranges[vi] = match (lo, hi) {
@@ -261,6 +267,7 @@ impl<'a> ChainRunner<'a> {
         let mut road_est = f_road;
         let mut last = None;
         let mut unsettled_run = 0usize;
+        let max_force = grid.force_half_count as f64 * grid.force_step_n;
         for fi in forces {
             let p = grid.index(chain.gear_index, vi, fi, chain.soc_index);
             match prior.map(|pr| pr[p]).unwrap_or(Prior::Unknown) {
@@ -279,7 +286,8 @@ impl<'a> ChainRunner<'a> {
             let mut unsettled = false;
             let mut settle_s = 0.0;
             for _ in 0..MAX_FORCE_CORRECTIONS {
-                match self.settle(v_ref, f_load, true)? {
+                let short = unsettled_run > 0;
+                match self.settle(v_ref, f_load, true, short)? {
                     Settle::Outside => break,
                     // The cap was reached without leaving the region (no backwards
                     // motion, speed kept within the abort band): a limit cycle or a
@@ -306,7 +314,18 @@ impl<'a> ChainRunner<'a> {
                 }
             }
             match accepted {
-                Some((y, err)) if !unsettled && err.abs() <= FORCE_ACCEPT_FRACTION * grid.force_step_n => {
+                // Speed held but F_w never landed on its grid value: with v_w steady,
+                // F_w = F_road + F_load, so this is an oscillation (e.g. fuel cut
+                // toggling), not a force the vehicle cannot meet: unsettled, not outside.
+                Some((_, err)) if !unsettled && err.abs() > FORCE_ACCEPT_FRACTION * grid.force_step_n => {
+                    out.unsettled.push(p);
+                    unsettled_run += 1;
+                    if unsettled_run as f64 * grid.force_step_n >= UNSETTLED_SPAN_TO_STOP_FRACTION * max_force {
+                        out.tests += 1;
+                        break;
+                    }
+                }
+                Some((y, _)) if !unsettled => {
                     unsettled_run = 0;
                     out.points.push((p, y));
                     out.max_settle_s = out.max_settle_s.max(settle_s);
@@ -317,7 +336,7 @@ impl<'a> ChainRunner<'a> {
                 _ if unsettled => {
                     out.unsettled.push(p);
                     unsettled_run += 1;
-                    if unsettled_run as f64 * grid.force_step_n >= UNSETTLED_SPAN_TO_STOP_N {
+                    if unsettled_run as f64 * grid.force_step_n >= UNSETTLED_SPAN_TO_STOP_FRACTION * max_force {
                         out.tests += 1;
                         break;
                     }
@@ -333,7 +352,7 @@ impl<'a> ChainRunner<'a> {
     }
 
     /// Hold the inputs until the point is steady, the cap is hit, or the vehicle leaves the region.
-    fn settle(&mut self, v_ref: f64, f_load: f64, is_point: bool) -> Result<Settle> {
+    fn settle(&mut self, v_ref: f64, f_load: f64, is_point: bool, short_cap: bool) -> Result<Settle> {
         let dt = self.settings.comm_step_s;
         let grid = self.grid;
         let m = &mut self.m;
@@ -350,7 +369,12 @@ impl<'a> ChainRunner<'a> {
             StopRule::Fixed { duration_s } => Some(((duration_s / dt).round() as usize).max(1)),
             StopRule::Detector => None,
         };
-        let cap = fixed_steps.unwrap_or(self.steps_cap);
+        let point_cap = if short_cap {
+            (self.steps_cap / UNSETTLED_RUN_CAP_DIVISOR).max(1)
+        } else {
+            self.steps_cap
+        };
+        let cap = fixed_steps.unwrap_or(point_cap);
         for k in 1..=cap {
             let mut soc_ok = true;
             if self.hold_soc && self.soc_level.is_finite() {

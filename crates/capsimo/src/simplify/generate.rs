@@ -22,7 +22,7 @@ use std::time::Instant;
 
 /// Bumped whenever a change to the generator changes the maps it makes, so
 /// old caches are not reused.
-const GENERATOR_VERSION: &str = "simplify-1";
+const GENERATOR_VERSION: &str = "simplify-2";
 /// A refined round must raise the fit by at least this much [%] to count as improving.
 const MIN_FIT_GAIN_PERCENT: f64 = 0.1;
 /// Highest gear number probed when the study does not list gears.
@@ -332,7 +332,8 @@ fn generate_map(
             break;
         }
         if let Some(p) = prev_fit {
-            if !(fit > p + MIN_FIT_GAIN_PERCENT) {
+            // NaN counts as not improving.
+            if fit.partial_cmp(&(p + MIN_FIT_GAIN_PERCENT)) != Some(std::cmp::Ordering::Greater) {
                 observer.note(&format!(
                     "{kind}: refining did not improve the fit ({p:.1} % → {fit:.1} %); the grid is dense enough, \
                      the remaining misfit is transient"
