@@ -92,7 +92,7 @@ pub struct MapReport {
     pub region_tests: usize,
     /// Model time simulated over all rounds [s].
     pub simulated_s: f64,
-    /// Wall time of generation and validation over all rounds [s].
+    /// Wall time of generation and validation over all rounds [s] (without the fixed-stop comparison).
     pub wall_s: f64,
     /// Fit per map output [%].
     pub fit_percent: BTreeMap<String, f64>,
@@ -312,6 +312,12 @@ fn generate_map(
             fit_percent: val.as_ref().map(|v| v.fit_percent),
             coverage: val.as_ref().map(|v| v.coverage),
         });
+        if unsettled > 0 {
+            observer.note(&format!(
+                "{kind} round {round}: {unsettled} point(s) never settled within {} s (left NaN; see `unsettled` in the report)",
+                job.settings.point_time_cap_s
+            ));
+        }
         if round == 0 {
             first_round_sim_s = sim_s;
             first_round_results = results.clone();
@@ -351,6 +357,7 @@ fn generate_map(
         round += 1;
     }
     let (qs, val) = best.ok_or_else(|| Error::Other("no map produced".to_string()))?;
+    let wall_s = t_start.elapsed().as_secs_f64();
     let slowest = first_round_results.iter().map(|r| r.max_settle_s).fold(0.0, f64::max);
     let (fixed_s, ratio) = if job.compare_fixed_stop && slowest > 0.0 {
         observer.phase(&format!(
@@ -391,7 +398,7 @@ fn generate_map(
         simulated_points: rounds.iter().map(|r| r.simulated_points).sum(),
         region_tests: rounds.iter().map(|r| r.region_tests).sum(),
         simulated_s: rounds.iter().map(|r| r.simulated_s).sum(),
-        wall_s: t_start.elapsed().as_secs_f64(),
+        wall_s,
         fit_percent,
         fit_lim_percent: job.settings.fit_lim_percent,
         refinement_rounds: round,
