@@ -46,7 +46,7 @@ pub struct Prepared {
 /// Replays an optimal split in a configuration's dynamic model: (config name,
 /// stages, F_EM per stage, F_ICE per stage) → the recorded run.
 /// `Ok(None)` when the configuration has no dynamic model.
-pub type Replayer<'a> = &'a dyn Fn(&str, &[Stage], &[f64], &[f64]) -> anyhow::Result<Option<CycleRun>>;
+pub type Replayer<'a> = &'a dyn Fn(&str, &capsimo::optimize::SplitPlan<'_>) -> anyhow::Result<Option<CycleRun>>;
 
 /// A configuration after evaluation.
 pub struct Evaluated {
@@ -164,7 +164,16 @@ pub fn evaluate_all(
                         eprintln!("{}: replaying the optimal split in the dynamic model ...", p.name);
                         let fe: Vec<f64> = h.optimum.run.split.iter().map(|s| s.f_em_n).collect();
                         let fi: Vec<f64> = h.optimum.run.split.iter().map(|s| s.f_ice_n).collect();
-                        f(&p.name, &h.stages, &fe, &fi).with_context(ctx)?
+                        f(
+                            &p.name,
+                            &capsimo::optimize::SplitPlan {
+                                stages: &h.stages,
+                                f_em_n: &fe,
+                                f_ice_n: &fi,
+                                soc: &h.optimum.run.soc,
+                            },
+                        )
+                        .with_context(ctx)?
                     }
                     None => None,
                 };
@@ -373,6 +382,11 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
             }
             extra.insert(e.prepared.name.clone(), serde_json::Value::Object(obj));
         }
+        if let Some(h) = &e.hybrid {
+            for n in &h.notes {
+                notes.push(format!("{}: {n}", e.prepared.name));
+            }
+        }
         if e.clamped_stages > 0 {
             notes.push(format!(
                 "{}: {} stages needed slightly more than F_ICE,max of the map (within 2 %) and were clamped to it.",
@@ -439,7 +453,28 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
     }
     if !soc_runs.is_empty() {
         let refs: Vec<(&str, &Run)> = soc_runs.iter().map(|(n, r)| (n.as_str(), r)).collect();
-        figs.push(figures::soc(&refs, study.optimize.soc_min, study.optimize.soc_max));
+        let mut f = figures::soc(&refs, study.optimize.soc_min, study.optimize.soc_max);
+        for e in evs {
+            if let (Some(r), Some(soc)) = (&e.replay, e.replay.as_ref().and_then(|r| r.soc.clone())) {
+                f.series.push(capsimo_report::Series::new(
+                    format!("{} optimum replayed in the dynamic model", e.prepared.name),
+                    r.time_s.clone(),
+                    soc,
+                    capsimo_report::Style::Dashed,
+                ));
+            }
+            if let Some(soc) = &e.prepared.trace.soc {
+                if e.hybrid.is_some() {
+                    f.series.push(capsimo_report::Series::new(
+                        format!("{} own controller, dynamic model", e.prepared.name),
+                        e.prepared.trace.time_s.clone(),
+                        soc.clone(),
+                        capsimo_report::Style::Dashed,
+                    ));
+                }
+            }
+        }
+        figs.push(f);
     }
     for e in evs {
         let id = format!("forces-{}", sanitize(&e.prepared.name));
@@ -541,6 +576,14 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
             t.push(&format!("{n}.F_brk_n"), e.run.split.iter().map(|s| s.f_brk_n).collect());
         }
         t.push(&format!("{n}.fuel_kg_s"), e.run.fuel_kg_s.clone());
+        if let Some(r) = &e.replay {
+            let at = |y: &[f64]| -> Vec<f64> { e.stages.iter().map(|s| sample(&r.time_s, y, s.t_s)).collect() };
+            if let Some(soc) = &r.soc {
+                t.push(&format!("{n}.replay_soc"), at(soc));
+            }
+            t.push(&format!("{n}.replay_fuel_kg_s"), at(&r.fuel_flow_kg_s));
+            t.push(&format!("{n}.replay_v_w_mps"), at(&r.v_w_mps));
+        }
     }
 
     // Sections of the page.
@@ -741,6 +784,22 @@ fn study_final(study: &Study) -> &'static str {
         FinalState::Exact => "exact",
         FinalState::Penalty => "penalty",
     }
+}
+
+/// Linear interpolation of (t, y) at x, held outside.
+fn sample(t: &[f64], y: &[f64], x: f64) -> f64 {
+    if t.is_empty() || y.len() != t.len() {
+        return f64::NAN;
+    }
+    let i = t.partition_point(|&ti| ti <= x);
+    if i == 0 {
+        return y[0];
+    }
+    if i >= t.len() {
+        return y[t.len() - 1];
+    }
+    let w = (x - t[i - 1]) / (t[i] - t[i - 1]);
+    y[i - 1] + w * (y[i] - y[i - 1])
 }
 
 /// A name usable in file names and CSV headers.

@@ -14,8 +14,7 @@ use capsimo::model::{
     Binding, BoundModel, Causality, DynamicModel, InterfaceSpec, ModelError, ModelFactory, ModelIdentity, ModelResult,
     Powertrain, Role, SavedState, SignalInfo,
 };
-use capsimo::optimize::{replay_split, trace_from_run};
-use capsimo::quasistatic::Stage;
+use capsimo::optimize::{replay_split, trace_from_run, SplitPlan};
 use capsimo::sim::{run_cycle, CycleRun, CycleRunOptions};
 use capsimo::simplify::{generate, Job, Observer, Progress};
 use capsimo::study::Study;
@@ -269,12 +268,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let comm = study.simplify.comm_step_s;
     let soc0 = study.optimize.soc_initial;
-    let replay = |name: &str, stages: &[Stage], f_em: &[f64], f_ice: &[f64]| -> anyhow::Result<Option<CycleRun>> {
+    let replay = |name: &str, plan: &SplitPlan<'_>| -> anyhow::Result<Option<CycleRun>> {
         let Some((_, f)) = factories.iter().find(|(n, _)| n == name) else {
             return Ok(None);
         };
         let mut m = BoundModel::new(f.create().map_err(|e| anyhow::anyhow!("{}", e.0))?, &f.spec())?;
-        Ok(Some(replay_split(&mut m, &cycle, stages, f_em, f_ice, soc0, comm)?))
+        Ok(Some(replay_split(&mut m, &cycle, plan, soc0, comm)?))
     };
     let has_models = !factories.is_empty();
     let evs = evaluate_all(&study, prepared, if has_models { Some(&replay) } else { None })?;

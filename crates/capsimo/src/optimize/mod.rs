@@ -6,7 +6,7 @@
 
 mod replay;
 
-pub use replay::{replay_split, trace_from_run};
+pub use replay::{replay_split, trace_from_run, SplitPlan, REPLAY_SOC_GAIN_N};
 
 use std::time::Instant;
 
@@ -376,9 +376,12 @@ pub fn land_exactly(p: &ParallelProblem<'_>, soc0: f64, soc_f: f64, f_em_n: &mut
 
 /// Recovers, stage by stage, the EM force that reproduces a recorded soc
 /// trajectory (`soc_at[k]` at the stage boundaries, from a dynamic run with the
-/// model's own controller): the force whose f_EM rate at the recorded soc
-/// matches the recorded mean rate, by bisection over the stage's admissible
-/// EM range (f_EM is monotone in F_EM); rates beyond the range are clamped to it.
+/// model's own controller): the force whose f_EM rate matches the recorded
+/// mean rate, by bisection over the stage's admissible EM range (f_EM is
+/// monotone in F_EM); rates beyond the range are clamped to it. The rate is
+/// taken at the soc the recovered policy itself reaches on the quasi-static
+/// model (closed loop), so that model mismatch does not make the replay drift
+/// away from the recorded trajectory and out of the maps.
 pub fn recover_em_policy(p: &ParallelProblem<'_>, soc_at: &[f64]) -> Result<Vec<f64>> {
     if soc_at.len() != p.len() + 1 {
         return Err(Error::Other(format!(
@@ -389,11 +392,12 @@ pub fn recover_em_policy(p: &ParallelProblem<'_>, soc_at: &[f64]) -> Result<Vec<
     }
     let em = p.em_map();
     let mut out = Vec::with_capacity(p.len());
+    let mut sim = soc_at[0];
     for k in 0..p.len() {
         let s = p.stages[k];
         let u = p.controls_n(k);
         let (lo, hi) = (u[0], u[u.len() - 1]);
-        let soc = soc_at[k];
+        let soc = sim;
         let want = (soc_at[k + 1] - soc) / s.dt_s;
         let rate = |f: f64| soc_rate_per_s(em, &s, f, soc);
         // Extremes that are outside the map (NaN) are pulled in until finite.
@@ -407,12 +411,22 @@ pub fn recover_em_policy(p: &ParallelProblem<'_>, soc_at: &[f64]) -> Result<Vec<
             None
         };
         let mid = 0.5 * (lo + hi);
+        let advance = |f: f64| {
+            let r = rate(f);
+            if r.is_finite() {
+                soc + r * s.dt_s
+            } else {
+                soc
+            }
+        };
         let (Some(a), Some(b)) = (finite_end(lo, mid), finite_end(hi, mid)) else {
             out.push(0.0);
+            sim = advance(0.0);
             continue;
         };
         if b - a <= 0.0 {
             out.push(a);
+            sim = advance(a);
             continue;
         }
         // soc rate falls as F_EM rises (discharging).
@@ -435,6 +449,7 @@ pub fn recover_em_policy(p: &ParallelProblem<'_>, soc_at: &[f64]) -> Result<Vec<
             0.5 * (x0 + x1)
         };
         out.push(f);
+        sim = advance(f);
     }
     Ok(out)
 }
@@ -482,7 +497,8 @@ pub fn convergence(
 /// The rule-based reference on the same quasi-static model: the model's own
 /// controller's split, recovered from its recorded soc, replayed from soc_0;
 /// and the DP optimum that must end at the same final soc, inside a soc window
-/// widened to what the rule itself used, so that both have the same freedom.
+/// widened to what the rule itself used, so that both have the same freedom
+/// (f_EM held constant in soc beyond the study's window, for both).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct RuleBasedComparison {
     /// The rule-based split replayed on the quasi-static model.
@@ -502,6 +518,8 @@ pub struct HybridEvaluation {
     /// The optimum with the other handling (penalty vs exact), for comparison.
     pub alternative: Option<(String, Optimum)>,
     pub rule_based: Option<RuleBasedComparison>,
+    /// Why a comparison could not be made (the optimum itself stands).
+    pub notes: Vec<String>,
 }
 
 /// Linear interpolation of a trace signal at time `t`.
@@ -538,6 +556,7 @@ pub fn evaluate_hybrid(
     let optimum = optimize_parallel(&stages, fuel, em, setup)?;
     let mut alternative = None;
     let mut rule_based = None;
+    let mut notes = Vec::new();
     if compare {
         let (name, other) = match setup.final_soc {
             FinalSoc::Exact { soc_f } => (
@@ -553,30 +572,15 @@ pub fn evaluate_hybrid(
             final_soc: other,
             ..*setup
         };
-        alternative = Some((name.to_string(), optimize_parallel(&stages, fuel, em, &s)?));
+        match optimize_parallel(&stages, fuel, em, &s) {
+            Ok(o) => alternative = Some((name.to_string(), o)),
+            Err(e) => notes.push(format!("the {name} final-state variant could not be solved: {e}")),
+        }
         if let Some(soc) = &trace.soc {
-            let mut at: Vec<f64> = stages.iter().map(|s| at_time(&trace.time_s, soc, s.t_s)).collect();
-            let last = stages.last().map_or(0.0, |s| s.t_s + s.dt_s);
-            at.push(at_time(&trace.time_s, soc, last));
-            let lo = at.iter().copied().fold(setup.soc_min, f64::min);
-            let hi = at.iter().copied().fold(setup.soc_max, f64::max);
-            let p = ParallelProblem::new(stages.clone(), fuel, em, setup.control_points, lo, hi)?;
-            let policy = recover_em_policy(&p, &at)?;
-            let run = p.simulate(setup.soc_initial, &policy)?;
-            let soc_f = run.soc_final().clamp(lo, hi);
-            let s = DpSetup {
-                soc_min: lo,
-                soc_max: hi,
-                final_soc: FinalSoc::Exact { soc_f },
-                ..*setup
-            };
-            let o = optimize_parallel(&stages, fuel, em, &s)?;
-            rule_based = Some(RuleBasedComparison {
-                run,
-                dp_fuel_kg: o.run.fuel_kg,
-                dp_l_per_100km: o.run.l_per_100km(),
-                soc_window: (lo, hi),
-            });
+            match rule_based_comparison(&stages, fuel, em, setup, &trace.time_s, soc) {
+                Ok(rb) => rule_based = Some(rb),
+                Err(e) => notes.push(format!("the rule-based comparison could not be made: {e}")),
+            }
         }
     }
     Ok(HybridEvaluation {
@@ -584,6 +588,65 @@ pub fn evaluate_hybrid(
         optimum,
         alternative,
         rule_based,
+        notes,
+    })
+}
+
+/// f_EM held constant in soc outside [lo, hi] (the soc levels it was made
+/// at): the model's own controller may leave the study's soc window, and its
+/// reference run must be replayable there too.
+struct SocHeld<'a> {
+    inner: &'a dyn SocMap,
+    lo: f64,
+    hi: f64,
+}
+
+impl SocMap for SocHeld<'_> {
+    fn soc_dot_per_s(&self, gear: u32, v_mps: f64, f_em_n: f64, soc: f64) -> f64 {
+        self.inner
+            .soc_dot_per_s(gear, v_mps, f_em_n, soc.clamp(self.lo, self.hi))
+    }
+    fn em_force_limits_n(&self, gear: u32, v_mps: f64, soc: f64) -> Option<(f64, f64)> {
+        self.inner.em_force_limits_n(gear, v_mps, soc.clamp(self.lo, self.hi))
+    }
+}
+
+/// The rule-based reference of [`RuleBasedComparison`] from a recorded soc trace.
+fn rule_based_comparison(
+    stages: &[Stage],
+    fuel: &dyn FuelMap,
+    em: &dyn SocMap,
+    setup: &DpSetup,
+    time_s: &[f64],
+    soc: &[f64],
+) -> Result<RuleBasedComparison> {
+    let mut at: Vec<f64> = stages.iter().map(|s| at_time(time_s, soc, s.t_s)).collect();
+    let last = stages.last().map_or(0.0, |s| s.t_s + s.dt_s);
+    at.push(at_time(time_s, soc, last));
+    let lo = at.iter().copied().fold(setup.soc_min, f64::min);
+    let hi = at.iter().copied().fold(setup.soc_max, f64::max);
+    let held = SocHeld {
+        inner: em,
+        lo: setup.soc_min,
+        hi: setup.soc_max,
+    };
+    let em: &dyn SocMap = &held;
+    let p = ParallelProblem::new(stages.to_vec(), fuel, em, setup.control_points, lo, hi)?;
+    let policy = recover_em_policy(&p, &at)?;
+    let run = p.simulate(setup.soc_initial, &policy)?;
+    let soc_f = run.soc_final().clamp(lo, hi);
+    let s = DpSetup {
+        soc_min: lo,
+        soc_max: hi,
+        final_soc: FinalSoc::Exact { soc_f },
+        ..*setup
+    };
+    let o = optimize_parallel(stages, fuel, em, &s)?;
+    Ok(RuleBasedComparison {
+        run,
+        dp_fuel_kg: o.run.fuel_kg,
+        dp_l_per_100km: o.run.l_per_100km(),
+        soc_window: (lo, hi),
     })
 }
 

@@ -46,19 +46,46 @@ pub fn trace_from_run(run: &CycleRun, name: &str) -> Result<Trace> {
     Ok(t)
 }
 
-/// Replays a split (one EM force per stage, engine enabled where the optimum
-/// runs it) in the dynamic model over `cycle`: the model's driver follows the
-/// cycle as in [`crate::sim::run_cycle`], but its own split controller is
-/// replaced by the command (see the rules in the body). Returns the recorded run.
+/// The optimum to replay: per stage the EM and engine forces, and the optimal
+/// soc at the stage boundaries (`soc.len() == stages.len() + 1`).
+#[derive(Debug, Clone, Copy)]
+pub struct SplitPlan<'a> {
+    pub stages: &'a [Stage],
+    pub f_em_n: &'a [f64],
+    pub f_ice_n: &'a [f64],
+    pub soc: &'a [f64],
+}
+
+/// Gain of the soc tracking of the replay [N of EM force per unit soc error].
+/// The dynamic model's machine and battery differ a little from f_EM, and an
+/// open-loop replay of the optimal forces drifts away from the optimal soc
+/// over a cycle; 20 kN per unit soc corrects a 0.01 error with 200 N.
+pub const REPLAY_SOC_GAIN_N: f64 = 20_000.0;
+
+/// Replays an optimum in the dynamic model over `cycle`: the model's driver
+/// follows the cycle as in [`crate::sim::run_cycle`], and the split follows the
+/// plan. Engine on in the plan and running in the model: the EM force is
+/// commanded (corrected by [`REPLAY_SOC_GAIN_N`] towards the planned soc) and
+/// the engine makes up the rest of what the driver asks. Engine on in the plan
+/// but not yet running in the model (cranking, or held off by the model's
+/// minimum on/off time): the model's own split, engine enabled. Pure electric
+/// driving: the engine held off and the model's own split lets the EM follow
+/// the driver (a fixed EM force would leave the driver's corrections to
+/// nobody). Braking and standstill: the planned (regenerating) EM force, engine
+/// off. Returns the recorded run.
 pub fn replay_split(
     model: &mut BoundModel,
     cycle: &DriveCycle,
-    stages: &[Stage],
-    f_em_n: &[f64],
-    f_ice_n: &[f64],
+    plan: &SplitPlan<'_>,
     soc_initial: f64,
     comm_step_s: f64,
 ) -> Result<CycleRun> {
+    let SplitPlan {
+        stages,
+        f_em_n,
+        f_ice_n,
+        soc: soc_plan,
+    } = *plan;
     model.require(
         &[
             Role::SpeedRef,
@@ -71,12 +98,17 @@ pub fn replay_split(
         ],
         "replaying the optimal power split",
     )?;
-    if stages.is_empty() || f_em_n.len() != stages.len() || f_ice_n.len() != stages.len() {
+    if stages.is_empty()
+        || f_em_n.len() != stages.len()
+        || f_ice_n.len() != stages.len()
+        || soc_plan.len() != stages.len() + 1
+    {
         return Err(Error::Other(format!(
-            "replay: {} stages, {} EM forces, {} engine forces",
+            "replay: {} stages, {} EM forces, {} engine forces, {} soc values",
             stages.len(),
             f_em_n.len(),
-            f_ice_n.len()
+            f_ice_n.len(),
+            soc_plan.len()
         )));
     }
     let dt = comm_step_s;
@@ -121,12 +153,22 @@ pub fn replay_split(
     // and the model's own split lets the EM follow the driver, since a fixed
     // EM force would leave the driver's corrections to nobody. Braking and
     // standstill: the (regenerating) EM force is commanded, the engine off.
+    let has_ice_on = model.has(Role::IceOn);
     let command = |model: &mut BoundModel, t: f64| -> Result<()> {
         let k = stage_at(t);
         let engine_on = f_ice_n[k] > 0.0;
         let electric = !engine_on && stages[k].f_w_n > 0.0 && !stages[k].standstill();
-        model.set(Role::SplitCommandEnable, if electric { 0.0 } else { 1.0 })?;
-        model.set(Role::SplitEmForce, f_em_n[k])?;
+        let running = !has_ice_on || model.get(Role::IceOn)? > 0.5;
+        let own_split = electric || (engine_on && !running);
+        let mut f_em = f_em_n[k];
+        if engine_on && running && has_soc {
+            let s = &stages[k];
+            let w = ((t - s.t_s) / s.dt_s).clamp(0.0, 1.0);
+            let planned = soc_plan[k] + w * (soc_plan[k + 1] - soc_plan[k]);
+            f_em += REPLAY_SOC_GAIN_N * (model.get(Role::Soc)? - planned);
+        }
+        model.set(Role::SplitCommandEnable, if own_split { 0.0 } else { 1.0 })?;
+        model.set(Role::SplitEmForce, f_em)?;
         model.set(Role::IceEnable, if engine_on { 1.0 } else { 0.0 })?;
         Ok(())
     };

@@ -24,13 +24,26 @@ fn limits_of(q: &QuasiStaticMap, load_axis: usize, out: usize) -> Result<ForceLi
     }
 }
 
-/// f_ICE as a [`FuelMap`].
+/// Below this wheel speed [m/s] a vehicle is launching: f_ICE and its limits
+/// are taken at the next speed breakpoint (up to this speed) where the map has
+/// them, when the map has nothing at the speed itself.
+///
+/// Why: a map made at steady states has no points where the engine would run
+/// below idle speed with the clutch locked, yet every start from rest needs
+/// engine torque there (the real car slips its clutch). With the clutch
+/// slipping the engine turns at least as fast as at that breakpoint while
+/// giving the same torque, so its fuel flow is that of the breakpoint.
+pub const LAUNCH_SPEED_MPS: f64 = 3.0;
+
+/// f_ICE as a [`FuelMap`], with the launch rule of [`LAUNCH_SPEED_MPS`].
 pub struct IceMap<'a> {
     q: &'a QuasiStaticMap,
     out: usize,
     /// Positions of gear, v_w, f_w in the grid.
     at: [usize; 3],
     limits: ForceLimits,
+    /// Speed breakpoints up to the launch speed, ascending.
+    launch_speeds: Vec<f64>,
 }
 
 impl<'a> IceMap<'a> {
@@ -52,22 +65,63 @@ impl<'a> IceMap<'a> {
             .output_index(names::MDOT_F)
             .ok_or_else(|| Error::Other(format!("map '{}' has no output '{}'", q.meta.kind, names::MDOT_F)))?;
         let limits = limits_of(q, 2, out)?;
-        Ok(IceMap { q, out, at, limits })
+        let launch_speeds = q.map.axes()[1]
+            .values()
+            .iter()
+            .copied()
+            .filter(|&v| v <= LAUNCH_SPEED_MPS + 1e-9)
+            .collect();
+        Ok(IceMap {
+            q,
+            out,
+            at,
+            limits,
+            launch_speeds,
+        })
     }
-}
 
-impl FuelMap for IceMap<'_> {
-    fn fuel_kg_s(&self, gear: u32, v_mps: f64, f_ice_n: f64) -> f64 {
+    fn at_speed(&self, gear: u32, v_mps: f64, f_ice_n: f64) -> f64 {
         let mut x = [0.0; 3];
         x[self.at[0]] = gear as f64;
         x[self.at[1]] = v_mps;
         x[self.at[2]] = f_ice_n;
         self.q.map.interp(self.out, &x).unwrap_or(f64::NAN)
     }
-    fn ice_force_limits_n(&self, gear: u32, v_mps: f64) -> Option<(f64, f64)> {
-        self.limits.limits_at_conservative(&[gear as f64, v_mps])
+
+    /// The speeds a launch at `v_mps` may borrow from: breakpoints above it up to the launch speed.
+    fn launch_from(&self, v_mps: f64) -> impl Iterator<Item = f64> + '_ {
+        let launching = v_mps < LAUNCH_SPEED_MPS;
+        self.launch_speeds
+            .iter()
+            .copied()
+            .filter(move |&b| launching && b > v_mps)
     }
 }
+
+impl FuelMap for IceMap<'_> {
+    fn fuel_kg_s(&self, gear: u32, v_mps: f64, f_ice_n: f64) -> f64 {
+        let m = self.at_speed(gear, v_mps, f_ice_n);
+        if m.is_finite() {
+            return m;
+        }
+        self.launch_from(v_mps)
+            .map(|b| self.at_speed(gear, b, f_ice_n))
+            .find(|m| m.is_finite())
+            .unwrap_or(f64::NAN)
+    }
+    fn ice_force_limits_n(&self, gear: u32, v_mps: f64) -> Option<(f64, f64)> {
+        self.limits
+            .limits_at_conservative(&[gear as f64, v_mps])
+            .or_else(|| {
+                self.launch_from(v_mps)
+                    .find_map(|b| self.limits.limits_at_conservative(&[gear as f64, b]))
+            })
+    }
+}
+
+/// Relative distance (of the soc axis span) within which a soc outside the
+/// axis counts as on its edge.
+const SOC_EDGE_TOL: f64 = 1e-9;
 
 /// f_EM as a [`SocMap`].
 pub struct EmMap<'a> {
@@ -116,6 +170,16 @@ impl<'a> EmMap<'a> {
 
 impl SocMap for EmMap<'_> {
     fn soc_dot_per_s(&self, gear: u32, v_mps: f64, f_em_n: f64, soc: f64) -> f64 {
+        // A soc that left the axis by round-off only (the DP lands on the
+        // window's edges exactly, a re-simulation a few ulps beyond) is on it.
+        let tol = SOC_EDGE_TOL * (self.soc_hi - self.soc_lo);
+        let soc = if (self.soc_lo - tol..self.soc_lo).contains(&soc) {
+            self.soc_lo
+        } else if (self.soc_hi..self.soc_hi + tol).contains(&soc) {
+            self.soc_hi
+        } else {
+            soc
+        };
         self.q
             .map
             .interp(self.out, &[gear as f64, v_mps, f_em_n, soc])

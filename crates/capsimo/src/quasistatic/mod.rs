@@ -20,11 +20,13 @@
 //!   point, else 0.
 //! * An EM at exactly zero force whose map has no value at (γ, v) is idle
 //!   (d soc/dt = 0); any other point outside a map's region is infeasible.
+//! * Launch: below [`LAUNCH_SPEED_MPS`] a point that f_ICE lacks is taken at
+//!   the next speed breakpoint that has it (clutch slipping, see [`IceMap`]).
 
 mod maps;
 mod trace;
 
-pub use maps::{EmMap, IceMap};
+pub use maps::{EmMap, IceMap, LAUNCH_SPEED_MPS};
 pub use trace::{trapz, Trace, TRACE_COLUMNS};
 
 use crate::{Error, Result};
