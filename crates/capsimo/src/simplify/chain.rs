@@ -300,8 +300,12 @@ impl<'a> ChainRunner<'a> {
                     Settle::Steady { v, f, y, elapsed_s } => {
                         settle_s = f64::max(settle_s, elapsed_s);
                         if (v - v_ref).abs() > SPEED_ACCEPT_FRACTION * grid.speed_step_mps {
+                            // Off the speed: saturation (it stays off, or drifts out
+                            // of the abort band, in the next try) or a detector that
+                            // fired in the lull of a limit cycle (the next try then
+                            // runs into the cap: unsettled). Try again, same load.
                             accepted = None;
-                            break;
+                            continue;
                         }
                         road_est = f - f_load;
                         let err = f_grid - f;
