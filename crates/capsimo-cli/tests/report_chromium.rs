@@ -3,6 +3,7 @@
 //! non-zero size, and the page must fetch nothing from the network (checked in
 //! Chromium's net log; a probe page with a loopback image shows the check can
 //! fail). Skips with a notice when `chromium` is not installed.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -3,6 +3,7 @@
 //! unreachable final soc, an empty soc window, a cycle the vehicle cannot
 //! drive, maps with holes where the trace needs them), no NaN in any output,
 //! and a tiny model study through simplify → validate → optimize → replay.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -110,12 +110,10 @@ impl FuelMap for IceMap<'_> {
             .unwrap_or(f64::NAN)
     }
     fn ice_force_limits_n(&self, gear: u32, v_mps: f64) -> Option<(f64, f64)> {
-        self.limits
-            .limits_at_conservative(&[gear as f64, v_mps])
-            .or_else(|| {
-                self.launch_from(v_mps)
-                    .find_map(|b| self.limits.limits_at_conservative(&[gear as f64, b]))
-            })
+        self.limits.limits_at_conservative(&[gear as f64, v_mps]).or_else(|| {
+            self.launch_from(v_mps)
+                .find_map(|b| self.limits.limits_at_conservative(&[gear as f64, b]))
+        })
     }
 }
 
@@ -188,5 +186,47 @@ impl SocMap for EmMap<'_> {
     fn em_force_limits_n(&self, gear: u32, v_mps: f64, _soc: f64) -> Option<(f64, f64)> {
         // The limits are stored per (gear, v_w); soc-dependent holes are the map's own NaN.
         self.limits.limits_at_conservative(&[gear as f64, v_mps])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::map::{Axis, Grid, GridMap, MapMeta, OutputInfo};
+
+    /// f_ICE with no point at v = 0 and 1 m/s (below idle in gear 1) and ṁ = 1e-4·(1 + F/1000)·v' elsewhere.
+    fn map() -> QuasiStaticMap {
+        let g = Grid::new(vec![
+            Axis::discrete("gear", "-", vec![1.0]).unwrap(),
+            Axis::regular("v_w", "m/s", 0.0, 1.0, 5).unwrap(),
+            Axis::regular("f_w", "N", 0.0, 500.0, 3).unwrap(),
+        ])
+        .unwrap();
+        let mut m = GridMap::new(g, vec![OutputInfo::new("mdot_f", "kg/s")]).unwrap();
+        for iv in 0..5 {
+            for jf in 0..3 {
+                let v = if iv < 2 {
+                    f64::NAN
+                } else {
+                    1e-4 * (1.0 + 0.5 * jf as f64) * iv as f64
+                };
+                m.set(0, &[0, iv, jf], v).unwrap();
+            }
+        }
+        QuasiStaticMap::with_region_limits(MapMeta::new("f_ice", None, "test"), m, 2).unwrap()
+    }
+
+    #[test]
+    fn launch_borrows_the_next_speed_with_points() {
+        let q = map();
+        let ice = IceMap::new(&q).unwrap();
+        // v = 0.5: nothing at 0 or 1 m/s, so the 2 m/s breakpoint is used.
+        assert!((ice.fuel_kg_s(1, 0.5, 500.0) - 1e-4 * 1.5 * 2.0).abs() < 1e-15);
+        assert_eq!(ice.ice_force_limits_n(1, 0.5), Some((0.0, 1000.0)));
+        // Inside the map nothing is borrowed.
+        assert!((ice.fuel_kg_s(1, 2.5, 500.0) - 1e-4 * 1.5 * 2.5).abs() < 1e-15);
+        // Beyond the launch speed a hole stays a hole, and so does a force beyond the map.
+        assert!(ice.fuel_kg_s(1, 0.5, 1500.0).is_nan());
+        assert!(ice.fuel_kg_s(2, 2.5, 500.0).is_nan());
     }
 }
