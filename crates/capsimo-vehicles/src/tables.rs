@@ -7,6 +7,46 @@
 
 use crate::Error;
 
+/// `max(a, b)` for a `b` that is not NaN: one `maxsd` (the std version adds NaN fix-ups
+/// that the hot loop does not need); a NaN `a` gives `b`, as `f64::max` does.
+#[inline(always)]
+pub(crate) fn fmax(a: f64, b: f64) -> f64 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// `min(a, b)` for a `b` that is not NaN (see [`fmax`]).
+#[inline(always)]
+pub(crate) fn fmin(a: f64, b: f64) -> f64 {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
+
+/// `x.clamp(lo, hi)` for `lo ≤ hi`, without the std assertion; a NaN `x` stays NaN, as with
+/// `f64::clamp`.
+#[inline(always)]
+pub(crate) fn fclamp(x: f64, lo: f64, hi: f64) -> f64 {
+    let y = if x < lo { lo } else { x };
+    if y > hi {
+        hi
+    } else {
+        y
+    }
+}
+
+/// Cell index of a clamped grid coordinate `s` ∈ [0, `last`] (NaN gives 0). Through `u32`:
+/// a saturating float-to-u32 cast is a few instructions, a float-to-u64 one several more.
+#[inline(always)]
+fn cell_index(s: f64) -> usize {
+    s as u32 as usize
+}
+
 /// Linear interpolation on a uniform 1-D grid; clamps outside the range.
 /// Each cell stores its left value and its increment, so an evaluation reads one pair.
 #[derive(Debug, Clone, PartialEq)]
@@ -14,6 +54,8 @@ pub struct Uniform1 {
     x0: f64,
     inv_dx: f64,
     last: f64,
+    /// `last + 1`: the upper clamp of the grid coordinate.
+    end: f64,
     cells: Vec<[f64; 2]>,
 }
 
@@ -31,6 +73,7 @@ impl Uniform1 {
             x0,
             inv_dx: 1.0 / dx,
             last: (n - 2) as f64,
+            end: (n - 1) as f64,
             cells,
         }
     }
@@ -43,9 +86,8 @@ impl Uniform1 {
     /// Cell index and fraction of `x`, reusable by every table on the same grid.
     #[inline]
     pub fn locate(&self, x: f64) -> (usize, f64) {
-        let s = ((x - self.x0) * self.inv_dx).clamp(0.0, self.last + 1.0);
-        let i = s.min(self.last);
-        let i = i as usize;
+        let s = fclamp((x - self.x0) * self.inv_dx, 0.0, self.end);
+        let i = cell_index(fmin(s, self.last));
         (i, s - i as f64)
     }
 
@@ -59,55 +101,130 @@ impl Uniform1 {
     }
 }
 
-/// Bilinear interpolation on a uniform 2-D grid, `z[ix * ny + iy]`; clamps
-/// outside the range.
+/// Two 1-D tables on the grid of the first, interpolated together (one location, one cell
+/// read): gearbox loss coefficients, machine torque limits.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UniformPair {
+    x0: f64,
+    inv_dx: f64,
+    last: f64,
+    end: f64,
+    cells: Vec<[f64; 4]>,
+}
+
+impl UniformPair {
+    /// `a` and `b` together on `a`'s grid; `b` must share it (as [`Uniform1::at`] assumes):
+    /// cells `b` lacks read NaN, as `b.at` would.
+    pub fn zip(a: &Uniform1, b: &Uniform1) -> Self {
+        let cells = a
+            .cells
+            .iter()
+            .enumerate()
+            .map(|(i, ca)| {
+                let cb = b.cells.get(i).copied().unwrap_or([f64::NAN; 2]);
+                [ca[0], ca[1], cb[0], cb[1]]
+            })
+            .collect();
+        UniformPair {
+            x0: a.x0,
+            inv_dx: a.inv_dx,
+            last: a.last,
+            end: a.end,
+            cells,
+        }
+    }
+
+    /// A table that reads NaN everywhere (for a table that is missing).
+    pub fn nan() -> Self {
+        UniformPair {
+            x0: 0.0,
+            inv_dx: 1.0,
+            last: 0.0,
+            end: 1.0,
+            cells: vec![[f64::NAN; 4]],
+        }
+    }
+
+    /// Both values at `x` (clamped to the grid), bit for bit those of the two tables.
+    #[inline]
+    pub fn eval(&self, x: f64) -> (f64, f64) {
+        let s = fclamp((x - self.x0) * self.inv_dx, 0.0, self.end);
+        let i = cell_index(fmin(s, self.last));
+        let f = s - i as f64;
+        match self.cells.get(i) {
+            Some(c) => (c[0] + f * c[1], c[2] + f * c[3]),
+            None => (f64::NAN, f64::NAN),
+        }
+    }
+}
+
+/// Bilinear interpolation on a uniform 2-D grid; clamps outside the range.
+/// Each cell stores its two left-edge values and their increments along y, so an
+/// evaluation reads one cell.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Uniform2 {
     x0: f64,
     inv_dx: f64,
-    nx: usize,
+    /// Upper clamps of the grid coordinates (`n - 1`) and last cell indices (`n - 2`).
+    x_end: f64,
+    x_last: f64,
     y0: f64,
     inv_dy: f64,
-    ny: usize,
-    z: Vec<f64>,
+    /// Cells per x step (`ny - 1`).
+    stride: usize,
+    y_end: f64,
+    y_last: f64,
+    /// Cell (i, j) at `i * (ny - 1) + j`: `[z(i,j), z(i,j+1) − z(i,j), z(i+1,j), z(i+1,j+1) − z(i+1,j)]`.
+    cells: Vec<[f64; 4]>,
 }
 
 impl Uniform2 {
-    /// `f(x, y)` sampled on `nx` × `ny` uniform points spanning the given ranges.
+    /// `f(x, y)` sampled on `nx` × `ny` uniform points (each ≥ 2) spanning the given ranges.
     pub fn from_fn(x: (f64, f64, usize), y: (f64, f64, usize), f: impl Fn(f64, f64) -> f64) -> Self {
-        let dx = (x.1 - x.0) / (x.2 - 1) as f64;
-        let dy = (y.1 - y.0) / (y.2 - 1) as f64;
-        let mut z = Vec::with_capacity(x.2 * y.2);
-        for i in 0..x.2 {
-            for j in 0..y.2 {
+        let (nx, ny) = (x.2.max(2), y.2.max(2));
+        let dx = (x.1 - x.0) / (nx - 1) as f64;
+        let dy = (y.1 - y.0) / (ny - 1) as f64;
+        let mut z = Vec::with_capacity(nx * ny);
+        for i in 0..nx {
+            for j in 0..ny {
                 z.push(f(x.0 + dx * i as f64, y.0 + dy * j as f64));
+            }
+        }
+        let mut cells = Vec::with_capacity((nx - 1) * (ny - 1));
+        for i in 0..nx - 1 {
+            for j in 0..ny - 1 {
+                let (r0, r1) = (i * ny + j, (i + 1) * ny + j);
+                cells.push([z[r0], z[r0 + 1] - z[r0], z[r1], z[r1 + 1] - z[r1]]);
             }
         }
         Uniform2 {
             x0: x.0,
             inv_dx: 1.0 / dx,
-            nx: x.2,
+            x_end: (nx - 1) as f64,
+            x_last: (nx - 2) as f64,
             y0: y.0,
             inv_dy: 1.0 / dy,
-            ny: y.2,
-            z,
+            stride: ny - 1,
+            y_end: (ny - 1) as f64,
+            y_last: (ny - 2) as f64,
+            cells,
         }
     }
 
     #[inline]
     pub fn eval(&self, x: f64, y: f64) -> f64 {
-        let sx = ((x - self.x0) * self.inv_dx).clamp(0.0, (self.nx - 1) as f64);
-        let sy = ((y - self.y0) * self.inv_dy).clamp(0.0, (self.ny - 1) as f64);
-        let i = (sx as usize).min(self.nx - 2);
-        let j = (sy as usize).min(self.ny - 2);
+        let sx = fclamp((x - self.x0) * self.inv_dx, 0.0, self.x_end);
+        let sy = fclamp((y - self.y0) * self.inv_dy, 0.0, self.y_end);
+        let i = cell_index(fmin(sx, self.x_last));
+        let j = cell_index(fmin(sy, self.y_last));
         let fx = sx - i as f64;
         let fy = sy - j as f64;
-        let k = i * self.ny + j;
-        let (Some(r0), Some(r1)) = (self.z.get(k..k + 2), self.z.get(k + self.ny..k + self.ny + 2)) else {
+        let k = i * self.stride + j;
+        let Some(c) = self.cells.get(k) else {
             return f64::NAN;
         };
-        let a = r0[0] + fy * (r0[1] - r0[0]);
-        let b = r1[0] + fy * (r1[1] - r1[0]);
+        let a = c[0] + fy * c[1];
+        let b = c[2] + fy * c[3];
         a + fx * (b - a)
     }
 }

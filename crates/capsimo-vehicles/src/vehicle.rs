@@ -9,7 +9,7 @@
 //! battery.
 
 use crate::params::{ClosedThrottle, SolverKind, VehicleParams};
-use crate::tables::{CellTables, EngineTables, GearboxTables, MachineTables};
+use crate::tables::{fclamp, fmax, fmin, CellTables, EngineTables, GearboxTables, MachineTables, UniformPair};
 use capsimo::model::{
     Causality, DynamicModel, InterfaceSpec, ModelError, ModelIdentity, ModelResult, Role, SavedState, SignalInfo,
 };
@@ -141,10 +141,27 @@ struct St {
     f_est: f64,
 }
 
+/// Constants of one gear, read by the derivative with one bounds check.
+#[derive(Debug, Clone)]
+struct GearK {
+    /// Input speed per vehicle speed [rad/m].
+    k: f64,
+    /// Overall ratio (gearbox × final drive) and its reciprocal.
+    ig: f64,
+    inv_ig: f64,
+    /// Effective mass with the clutch open / locked [kg], and reciprocals.
+    m_eff: [f64; 2],
+    inv_m_eff: [f64; 2],
+    /// Gearbox loss coefficients (c0 [N·m], c1 [1]) over output speed [rad/s].
+    loss: UniformPair,
+}
+
 /// HEV components, present for the parallel model.
 #[derive(Debug, Clone)]
 struct Electric {
     mc: MachineTables,
+    /// Motoring and generating torque limits together [N·m] over |ω|.
+    mc_lim: UniformPair,
     cell: CellTables,
     j_m: f64,
     n_s: f64,
@@ -214,7 +231,6 @@ pub struct Vehicle {
     fingerprint: String,
     params: VehicleParams,
     eng: EngineTables,
-    gb: GearboxTables,
     el: Option<Electric>,
     /// Closed-throttle torque over engine speed (negative) [N·m].
     t_ct: crate::tables::Uniform1,
@@ -224,13 +240,18 @@ pub struct Vehicle {
     m: f64,
     m_wheels: f64,
     w_idle: f64,
-    /// Per gear: input speed per vehicle speed [rad/m], 1/overall ratio, and the effective
-    /// mass with the clutch open / locked [kg] (precomputed: the hot loop does not divide).
-    kg: Vec<f64>,
-    inv_ig: Vec<f64>,
-    m_eff_tab: Vec<[f64; 2]>,
-    inv_m_eff_tab: Vec<[f64; 2]>,
+    /// Per-gear constants (index 0 = 1st gear).
+    gears: Vec<GearK>,
     inv_r: f64,
+    /// Products of parameters the derivative needs, formed in the order it multiplies them
+    /// (so results are bit for bit those of the unfactored expressions): ½ρ·c_d·A [kg/m],
+    /// c_rr·m·g [N], m·g [N], k_p·m [N·s/m], k_i·m [N/m], 0.3·m·g (standstill brake) [N].
+    c_aero: f64,
+    f_roll0: f64,
+    m_g: f64,
+    kp_m: f64,
+    ki_m: f64,
+    f_hold: f64,
     inv_lag: f64,
     inv_je: f64,
     st: St,
@@ -275,6 +296,7 @@ impl Vehicle {
         let el = match (electric, &p.machine, &p.battery, &p.hev) {
             (Some((mc, cell)), Some(m), Some(b), Some(h)) => Some(Electric {
                 inv_q_as: 1.0 / (cell.capacity_ah * 3600.0 * b.cells_parallel as f64),
+                mc_lim: UniformPair::zip(&mc.max_torque_nm, &mc.min_torque_nm),
                 mc,
                 cell,
                 j_m: m.inertia_kg_m2,
@@ -347,7 +369,28 @@ impl Vehicle {
                 [open, open + e.inertia_kg_m2 * k * k]
             })
             .collect();
-        let inv_m_eff_tab: Vec<[f64; 2]> = m_eff_tab.iter().map(|m| [1.0 / m[0], 1.0 / m[1]]).collect();
+        let gears: Vec<GearK> = (0..ratios.len())
+            .map(|g| GearK {
+                k: kg[g],
+                ig: ratios[g],
+                inv_ig: inv_ig[g],
+                m_eff: m_eff_tab[g],
+                inv_m_eff: [1.0 / m_eff_tab[g][0], 1.0 / m_eff_tab[g][1]],
+                loss: match (gb.c0_nm.get(g), gb.c1.get(g)) {
+                    (Some(c0), Some(c1)) => UniformPair::zip(c0, c1),
+                    // validated parameters and parsed tables always agree on the gear count;
+                    // a missing gear reads NaN (and stops the run as a non-finite state)
+                    _ => UniformPair::nan(),
+                },
+            })
+            .collect();
+        let b = &p.body;
+        let c_aero = 0.5 * b.air_density_kg_m3 * b.cd * b.frontal_area_m2;
+        let f_roll0 = b.crr * m * G;
+        let m_g = m * G;
+        let kp_m = p.driver.kp_per_s * m;
+        let ki_m = p.driver.ki_per_s2 * m;
+        let f_hold = 0.3 * m * G;
         let inv_r = 1.0 / r;
         let inv_lag = 1.0 / e.torque_lag_s;
         let inv_je = 1.0 / e.inertia_kg_m2;
@@ -356,7 +399,6 @@ impl Vehicle {
             fingerprint,
             params,
             eng,
-            gb,
             el,
             t_ct,
             ratios,
@@ -365,11 +407,14 @@ impl Vehicle {
             m,
             m_wheels,
             w_idle,
-            kg,
-            inv_ig,
-            m_eff_tab,
-            inv_m_eff_tab,
+            gears,
             inv_r,
+            c_aero,
+            f_roll0,
+            m_g,
+            kp_m,
+            ki_m,
+            f_hold,
             inv_lag,
             inv_je,
             st,
@@ -428,13 +473,13 @@ impl Vehicle {
 
     #[inline]
     fn k(&self, gear: usize) -> f64 {
-        self.kg[gear - 1]
+        self.gears[gear - 1].k
     }
 
     /// Mass of everything that moves with the wheels (incl. reflected inertias).
     #[inline]
     fn m_eff(&self, d: &Disc) -> f64 {
-        self.m_eff_tab[d.gear - 1][usize::from(d.clutch == Clutch::Locked)]
+        self.gears[d.gear - 1].m_eff[usize::from(d.clutch == Clutch::Locked)]
     }
 
     fn kinetic(&self, x: &X, d: &Disc) -> f64 {
@@ -447,7 +492,7 @@ impl Vehicle {
 
     #[inline]
     fn closed_throttle(&self, we: f64) -> f64 {
-        self.t_ct.eval(we) * (we * 0.1).clamp(0.0, 1.0)
+        self.t_ct.eval(we) * fclamp(we * 0.1, 0.0, 1.0)
     }
 
     /// Battery pack open-circuit voltage, resistance and power limits at `soc`.
@@ -471,27 +516,35 @@ impl Vehicle {
         tm * w + el.mc.loss_w.eval(w.abs(), tm * s)
     }
 
-    /// The right-hand side: fills `dx`, returns the intermediate signals.
+    /// The right-hand side: fills `dx`, returns the intermediate signals. It reads only the
+    /// states under error control (`x[..N_DYN]`); the others are quadratures of it.
+    /// Inlined so that the stages that discard the signals do not compute or copy them.
+    #[inline(always)]
     fn deriv<const FULL: bool>(&self, x: &X, d: &Disc, inp: &Inputs, a_ff: f64, dx: &mut X) -> Out {
         let p = &self.params;
         let b = &p.body;
         let v = x[V];
-        let we = x[WE].max(0.0);
-        let k = self.k(d.gear);
+        let we = fmax(x[WE], 0.0);
+        let Some(gk) = self.gears.get(d.gear.wrapping_sub(1)) else {
+            // the gear is always 1..=n (events clamp it); a bad one must not go unnoticed
+            dx.fill(f64::NAN);
+            return Out::default();
+        };
+        let k = gk.k;
         let r = b.wheel_radius_m;
-        let ig = self.ratios[d.gear - 1];
+        let ig = gk.ig;
         let w_in = v * k;
         let w_w = v * self.inv_r;
         let locked = d.clutch == Clutch::Locked;
-        let m_eff = self.m_eff(d);
+        let m_eff = gk.m_eff[usize::from(locked)];
         let running = d.engine == Engine::Run;
         let conv_aux = self.el.is_none();
 
         // road loads
-        let sv = (v * (1.0 / V_EPS)).clamp(-1.0, 1.0);
-        let f_aero = 0.5 * b.air_density_kg_m3 * b.cd * b.frontal_area_m2 * v * v.abs();
-        let f_roll = b.crr * self.m * G * inp.cos_a * sv;
-        let f_grade = self.m * G * inp.sin_a;
+        let sv = fclamp(v * (1.0 / V_EPS), -1.0, 1.0);
+        let f_aero = self.c_aero * v * v.abs();
+        let f_roll = self.f_roll0 * inp.cos_a * sv;
+        let f_grade = self.m_g * inp.sin_a;
         let f_road = f_aero + f_roll + f_grade + inp.f_load;
 
         // driver: feedforward (reference acceleration, road-load estimate) + PI
@@ -499,29 +552,26 @@ impl Vehicle {
         let e = vr - v;
         let f_est = self.st.f_est;
         let stopping = vr < 0.05;
-        let mut f_dem = m_eff * a_ff + f_est + p.driver.kp_per_s * self.m * e + x[INT];
+        let mut f_dem = m_eff * a_ff + f_est + self.kp_m * e + x[INT];
         if stopping && v.abs() < 0.5 {
-            f_dem = f_dem.min(0.0);
+            f_dem = fmin(f_dem, 0.0);
         }
         // wheel torque demand → gearbox input torque demand (compensating the gearbox loss)
-        let sw = (w_w * (1.0 / W_EPS)).clamp(-1.0, 1.0);
-        let gi = d.gear - 1;
-        let gloc = self.gb.c0_nm[gi].locate(w_w.abs());
-        let c0 = self.gb.c0_nm[gi].at(gloc);
-        let c1 = self.gb.c1[gi].at(gloc);
+        let sw = fclamp(w_w * (1.0 / W_EPS), -1.0, 1.0);
+        let (c0, c1) = gk.loss.eval(w_w.abs());
         let t_out_dem = f_dem * r;
-        let inv_ig = self.inv_ig[gi];
-        let t_in_req = (t_out_dem + sw * (c0 + c1 * t_out_dem.abs())) * inv_ig;
+        let t_in_req = (t_out_dem + sw * (c0 + c1 * t_out_dem.abs())) * gk.inv_ig;
 
         // engine limits
         let t_ct = self.closed_throttle(we);
         let t_max = if running { self.eng.max_torque_nm.eval(we) } else { t_ct };
         let t_aux = if conv_aux && running {
-            p.aux_power_w / we.max(0.5 * self.w_idle)
+            p.aux_power_w / fmax(we, 0.5 * self.w_idle)
         } else {
             0.0
         };
-        let te = x[TE].clamp(t_ct, t_max.max(t_ct));
+        let t_top = fmax(t_max, t_ct);
+        let te = fclamp(x[TE], t_ct, t_top);
 
         // machine and battery limits
         let (mut tm_lo, mut tm_hi) = (0.0, 0.0);
@@ -538,9 +588,7 @@ impl Vehicle {
             }
             if inp.em_en {
                 let wa = w_in.abs();
-                let mloc = el.mc.max_torque_nm.locate(wa);
-                tm_hi = el.mc.max_torque_nm.at(mloc);
-                tm_lo = el.mc.min_torque_nm.at(mloc);
+                (tm_hi, tm_lo) = el.mc_lim.eval(wa);
                 if wa > el.mc.speed_max_rad_s {
                     tm_hi = 0.0;
                     tm_lo = 0.0;
@@ -566,12 +614,12 @@ impl Vehicle {
                         if own {
                             let mut pl = el.charge_gain_w * (el.soc_target - x[SOC]);
                             if x[SOC] >= el.soc_max {
-                                pl = pl.min(0.0);
+                                pl = fmin(pl, 0.0);
                             }
                             if x[SOC] <= el.soc_min {
-                                pl = pl.max(0.0);
+                                pl = fmax(pl, 0.0);
                             }
-                            pl.clamp(-15e3, 15e3) / we.max(self.w_idle)
+                            fclamp(pl, -15e3, 15e3) / fmax(we, self.w_idle)
                         } else {
                             0.0
                         }
@@ -582,7 +630,7 @@ impl Vehicle {
                     } else {
                         let tm_c = inp.split_f * r / ig;
                         tm = tm_c;
-                        te_cmd = t_in_req - tm_c.clamp(tm_lo, tm_hi);
+                        te_cmd = t_in_req - fclamp(tm_c, tm_lo, tm_hi);
                     }
                 } else {
                     te_cmd = t_in_req + t_aux;
@@ -591,13 +639,17 @@ impl Vehicle {
             Clutch::Slip => {
                 let slip = we - w_in;
                 let tcl_cmd = if hev_em {
-                    t_in_req.clamp(0.0, 60.0)
+                    fclamp(t_in_req, 0.0, 60.0)
                 } else {
-                    t_in_req.clamp(0.0, p.driveline.clutch_max_torque_nm)
+                    fclamp(t_in_req, 0.0, p.driveline.clutch_max_torque_nm)
                 };
-                t_cl = tcl_cmd * (slip * (1.0 / SLIP_FULL)).clamp(-1.0, 1.0) + p.driveline.clutch_slip_gain_nm_s * slip;
-                t_cl = t_cl.clamp(-p.driveline.clutch_max_torque_nm, p.driveline.clutch_max_torque_nm);
-                let pedal = (t_in_req / self.eng.peak_torque_nm.max(1.0)).clamp(0.0, 1.0);
+                t_cl = tcl_cmd * fclamp(slip * (1.0 / SLIP_FULL), -1.0, 1.0) + p.driveline.clutch_slip_gain_nm_s * slip;
+                t_cl = fclamp(
+                    t_cl,
+                    -p.driveline.clutch_max_torque_nm,
+                    p.driveline.clutch_max_torque_nm,
+                );
+                let pedal = fclamp(t_in_req / fmax(self.eng.peak_torque_nm, 1.0), 0.0, 1.0);
                 let w_launch = self.w_idle + p.driveline.launch_rpm_above_idle * RPM * pedal;
                 let w_tgt = w_in.max(w_launch.min(self.w_idle.max(w_in) + 400.0));
                 let w_tgt = if w_in >= self.w_idle { w_in } else { w_tgt };
@@ -616,7 +668,7 @@ impl Vehicle {
         if !running || d.fuel_cut {
             te_cmd = t_ct;
         }
-        let te_cmd = te_cmd.clamp(t_ct, t_max.max(t_ct));
+        let te_cmd = fclamp(te_cmd, t_ct, t_top);
 
         // machine: torque limits, soc window (own controller), battery power limits
         let mut v_batt = 0.0;
@@ -627,27 +679,27 @@ impl Vehicle {
         if let Some(el) = &self.el {
             let mut lo = tm_lo;
             if own && x[SOC] >= el.soc_max && inp.brk_en {
-                lo = lo.max(0.0);
+                lo = fmax(lo, 0.0);
             }
             let mut hi = tm_hi;
             if own && x[SOC] <= el.soc_min && inp.ice_en {
-                hi = hi.min(0.0);
+                hi = fmin(hi, 0.0);
             }
-            tm = tm.clamp(lo.min(0.0), hi.max(0.0));
+            tm = fclamp(tm, fmin(lo, 0.0), fmax(hi, 0.0));
             let (voc, rd, rc, p_max, p_min) = pack;
             p_el = Self::machine_power(el, tm, w_in);
             let avail_hi = p_max - p_aux_el - p_start_el;
             let avail_lo = p_min - p_aux_el - p_start_el;
             if p_el > avail_hi && p_el > 0.0 {
-                tm *= (avail_hi.max(0.0) / p_el).clamp(0.0, 1.0);
+                tm *= fclamp(fmax(avail_hi, 0.0) / p_el, 0.0, 1.0);
                 p_el = Self::machine_power(el, tm, w_in);
             } else if p_el < avail_lo && p_el < 0.0 {
-                tm *= (avail_lo.min(0.0) / p_el).clamp(0.0, 1.0);
+                tm *= fclamp(fmin(avail_lo, 0.0) / p_el, 0.0, 1.0);
                 p_el = Self::machine_power(el, tm, w_in);
             }
-            p_bus = (p_el + p_aux_el + p_start_el).min(p_max);
+            p_bus = fmin(p_el + p_aux_el + p_start_el, p_max);
             let rr = if p_bus > 0.0 { rd } else { rc };
-            let disc = (voc * voc - 4.0 * rr * p_bus).max(0.0);
+            let disc = fmax(voc * voc - 4.0 * rr * p_bus, 0.0);
             // (voc − √disc)/(2R): the cancellation at small power costs ~1e-13 A, and it saves a
             // division in the hot loop
             i_batt = (voc - disc.sqrt()) * (0.5 / rr);
@@ -674,7 +726,7 @@ impl Vehicle {
 
         // fuel
         let fuel = if running && !d.fuel_cut {
-            self.eng.fuel_kg_s.eval(we, te.max(0.0))
+            self.eng.fuel_kg_s.eval(we, fmax(te, 0.0))
         } else {
             0.0
         };
@@ -687,23 +739,23 @@ impl Vehicle {
         let t_out_nom = ig * t_in;
         let l_gb = c0 + c1 * t_out_nom.abs();
         let f_pt = (t_out_nom - sw * l_gb) * self.inv_r;
-        let f_brk_max = if inp.brk_en { 1.0 * self.m * G } else { 0.0 };
-        let mut f_brk = if f_dem < f_pt { (f_pt - f_dem).max(0.0) } else { 0.0 };
+        let f_brk_max = if inp.brk_en { self.m_g } else { 0.0 };
+        let mut f_brk = if f_dem < f_pt { fmax(f_pt - f_dem, 0.0) } else { 0.0 };
         if f_dem > 0.0 && own {
             // a replayed split may command more machine force than wanted: brakes take the excess
             f_brk = 0.0;
         }
         if stopping && v.abs() < 0.3 {
-            f_brk = f_brk.max(0.3 * self.m * G);
+            f_brk = fmax(f_brk, self.f_hold);
         }
-        let f_brk = f_brk.min(f_brk_max);
+        let f_brk = fmin(f_brk, f_brk_max);
         let f_brk_s = f_brk * sv;
         let f_w = f_pt - f_brk_s;
 
         // power limitation and pedals
         let f_max_pt = (ig * (if running { t_max } else { 0.0 } + tm_hi) - sw * c0) / r;
         let accel = if FULL && f_dem > 0.0 {
-            (f_dem / f_max_pt.max(1.0)).clamp(0.0, 1.0)
+            fclamp(f_dem / fmax(f_max_pt, 1.0), 0.0, 1.0)
         } else {
             0.0
         };
@@ -713,7 +765,7 @@ impl Vehicle {
         let brake_sat = f_dem < 0.0 && f_w > f_dem + 20.0 && f_brk >= f_brk_max;
 
         // dynamics
-        let a = (f_w - f_road) * self.inv_m_eff_tab[d.gear - 1][usize::from(locked)];
+        let a = (f_w - f_road) * gk.inv_m_eff[usize::from(locked)];
         dx[V] = a;
         let slip = we - w_in;
         if locked {
@@ -727,7 +779,7 @@ impl Vehicle {
         }
         dx[TE] = (te_cmd - x[TE]) * self.inv_lag;
         let windup = (power_limited && e > 0.0) || (brake_sat && e < 0.0) || (stopping && v.abs() < 0.5);
-        dx[INT] = if windup { 0.0 } else { p.driver.ki_per_s2 * self.m * e };
+        dx[INT] = if windup { 0.0 } else { self.ki_m * e };
         dx[SOC] = soc_dot + inp.soc_dist;
         dx[FUEL] = fuel;
         dx[FUEL_ADD] = inp.fuel_add;
@@ -955,15 +1007,16 @@ impl Vehicle {
         let mut k3 = [0.0; NX];
         let mut k4 = [0.0; NX];
         let mut y = [0.0; NX];
-        for i in 0..NX {
+        // the derivative reads only x[..N_DYN]: the quadrature states need no stage values
+        for i in 0..N_DYN {
             y[i] = x[i] + 0.5 * h * k1[i];
         }
         self.deriv::<false>(&y, &d, &inp, a, &mut k2);
-        for i in 0..NX {
+        for i in 0..N_DYN {
             y[i] = x[i] + 0.5 * h * k2[i];
         }
         self.deriv::<false>(&y, &d, &inp, a, &mut k3);
-        for i in 0..NX {
+        for i in 0..N_DYN {
             y[i] = x[i] + h * k3[i];
         }
         self.deriv::<false>(&y, &d, &inp, a, &mut k4);
@@ -1019,7 +1072,9 @@ impl Vehicle {
         let mut y = [0.0; NX];
         k[0] = *k1;
         for s in 0..6 {
-            for i in 0..NX {
+            // stages before the last feed only the derivative, which reads x[..N_DYN]
+            let n = if s == 5 { NX } else { N_DYN };
+            for i in 0..n {
                 let mut acc = 0.0;
                 for j in 0..=s {
                     acc += C[s][j] * k[j][i];
