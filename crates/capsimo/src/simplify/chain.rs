@@ -29,6 +29,9 @@ const FORCE_ACCEPT_FRACTION: f64 = 0.1;
 /// the speed exactly unless the powertrain saturates, so a larger miss means
 /// the point is outside (stricter than the paper's half step, same reason).
 const SPEED_ACCEPT_FRACTION: f64 = 0.1;
+/// Two settles that end this close together (fraction of the speed step) off
+/// the speed reference mean a steady state at the wrong speed.
+const STEADY_OFFSET_FRACTION: f64 = 0.01;
 /// A chain gives up after unsettled points spanning this share of the force
 /// range in a row (an engine's fuel-cut zone spans up to its drag force, which
 /// can exceed 1 kN at the wheels in first gear).
@@ -285,6 +288,8 @@ impl<'a> ChainRunner<'a> {
             let mut accepted = None;
             let mut unsettled = false;
             let mut settle_s = 0.0;
+            let mut last_miss_v = None;
+            let mut offset = false;
             for _ in 0..MAX_FORCE_CORRECTIONS {
                 let short = unsettled_run > 0;
                 match self.settle(v_ref, f_load, true, short)? {
@@ -300,11 +305,18 @@ impl<'a> ChainRunner<'a> {
                     Settle::Steady { v, f, y, elapsed_s } => {
                         settle_s = f64::max(settle_s, elapsed_s);
                         if (v - v_ref).abs() > SPEED_ACCEPT_FRACTION * grid.speed_step_mps {
-                            // Off the speed: saturation (it stays off, or drifts out
-                            // of the abort band, in the next try) or a detector that
-                            // fired in the lull of a limit cycle (the next try then
-                            // runs into the cap: unsettled). Try again, same load.
+                            // Off the speed. Settled at the same wrong speed twice:
+                            // the force is beyond the powertrain (outside). Different
+                            // speeds each time: a detector firing in the lull of a
+                            // limit cycle, so try again (unsettled if it never lands).
                             accepted = None;
+                            let same = last_miss_v
+                                .is_some_and(|p: f64| (v - p).abs() <= STEADY_OFFSET_FRACTION * grid.speed_step_mps);
+                            if same {
+                                offset = true;
+                                break;
+                            }
+                            last_miss_v = Some(v);
                             continue;
                         }
                         road_est = f - f_load;
@@ -316,6 +328,9 @@ impl<'a> ChainRunner<'a> {
                         f_load += err;
                     }
                 }
+            }
+            if accepted.is_none() && !unsettled && !offset && last_miss_v.is_some() {
+                unsettled = true;
             }
             match accepted {
                 // Speed held but F_w never landed on its grid value: with v_w steady,
