@@ -22,7 +22,7 @@ use std::time::Instant;
 
 /// Bumped whenever a change to the generator changes the maps it makes, so
 /// old caches are not reused.
-const GENERATOR_VERSION: &str = "simplify-2";
+const GENERATOR_VERSION: &str = "simplify-3";
 /// A refined round must raise the fit by at least this much [%] to count as improving.
 const MIN_FIT_GAIN_PERCENT: f64 = 0.1;
 /// Highest gear number probed when the study does not list gears.
