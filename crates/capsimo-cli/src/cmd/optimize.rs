@@ -177,17 +177,34 @@ pub fn evaluate_all(
                     }
                     None => None,
                 };
+                // The optimum forced to end where the replay ended: solved
+                // directly inside the soc window, else extrapolated linearly
+                // with the fuel value of soc between soc_f and the window edge.
                 let predicted_at_replay_soc = match replayed.as_ref().and_then(|r| r.soc.as_ref()?.last().copied()) {
-                    Some(soc_f) if (setup.soc_min..=setup.soc_max).contains(&soc_f) => {
-                        let s = DpSetup {
-                            final_soc: capsimo::optimize::FinalSoc::Exact { soc_f },
-                            ..setup
+                    Some(end) => {
+                        let solve = |soc_f: f64| {
+                            let s = DpSetup {
+                                final_soc: capsimo::optimize::FinalSoc::Exact { soc_f },
+                                ..setup
+                            };
+                            capsimo::optimize::optimize_parallel(&h.stages, &ice, &em, &s)
+                                .ok()
+                                .map(|o| o.run.l_per_100km())
                         };
-                        capsimo::optimize::optimize_parallel(&h.stages, &ice, &em, &s)
-                            .ok()
-                            .map(|o| o.run.l_per_100km())
+                        if (setup.soc_min..=setup.soc_max).contains(&end) {
+                            solve(end)
+                        } else {
+                            let edge = if end < setup.soc_min {
+                                setup.soc_min
+                            } else {
+                                setup.soc_max
+                            };
+                            let target = h.optimum.run.soc_final();
+                            let at_target = h.optimum.run.l_per_100km();
+                            solve(edge).map(|at_edge| at_edge + (at_edge - at_target) / (edge - target) * (end - edge))
+                        }
                     }
-                    _ => None,
+                    None => None,
                 };
                 Evaluated {
                     predicted_at_replay_soc,
@@ -340,7 +357,7 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
     let mut notes = vec![
         "Quasi-static fuel: the engine burns nothing when it delivers no force (F_ICE = 0: braking, coasting, standstill), for every configuration alike, so the improvement measures hybridisation, not stop-start.".to_string(),
         "Conventional car: its own f_ICE replayed on its own dynamic trace (true v_w, F_w, gear); fuel_l_per_100km_replayed is its dynamic run itself, which idles at standstill.".to_string(),
-        "Parallel HEV: fuel_l_per_100km_replayed is the dynamic model driven over the cycle with the optimal split commanded (split_command_enable, split_em_force, ice_enable); its final soc differs slightly from the optimum's.".to_string(),
+        "Parallel HEV: fuel_l_per_100km_replayed is the dynamic model driven over the cycle with the optimal split commanded (split_command_enable, split_em_force, ice_enable); it tracks the optimal soc with a bounded EM-force correction but still ends elsewhere (dynamic engine starts, machine and battery losses), so compare it with the optimum forced to the replay's final soc (extra.replay.predicted_fuel_l_per_100km_at_replay_soc; linear in soc beyond the window).".to_string(),
     ];
     let mut comparisons = Vec::new();
     for e in evs {

@@ -62,6 +62,9 @@ pub struct SplitPlan<'a> {
 /// over a cycle; 20 kN per unit soc corrects a 0.01 error with 200 N.
 pub const REPLAY_SOC_GAIN_N: f64 = 20_000.0;
 
+/// The soc correction of the replay is at most this share of the planned engine force.
+pub const REPLAY_CORRECTION_SHARE: f64 = 0.3;
+
 /// Replays an optimum in the dynamic model over `cycle`: the model's driver
 /// follows the cycle as in [`crate::sim::run_cycle`], and the split follows the
 /// plan. Engine on in the plan and running in the model: the EM force is
@@ -165,7 +168,10 @@ pub fn replay_split(
             let s = &stages[k];
             let w = ((t - s.t_s) / s.dt_s).clamp(0.0, 1.0);
             let planned = soc_plan[k] + w * (soc_plan[k + 1] - soc_plan[k]);
-            f_em += REPLAY_SOC_GAIN_N * (model.get(Role::Soc)? - planned);
+            // Bounded so that charging harder never asks the engine for much
+            // more than the plan gave it (it may be near full load).
+            let room = REPLAY_CORRECTION_SHARE * f_ice_n[k];
+            f_em += (REPLAY_SOC_GAIN_N * (model.get(Role::Soc)? - planned)).clamp(-room, room);
         }
         model.set(Role::SplitCommandEnable, if own_split { 0.0 } else { 1.0 })?;
         model.set(Role::SplitEmForce, f_em)?;
