@@ -91,6 +91,11 @@ impl Uniform1 {
         (i, s - i as f64)
     }
 
+    /// Whether `other` is on the same grid (so that a location of one is one of the other).
+    pub fn same_grid(&self, other: &Uniform1) -> bool {
+        self.x0 == other.x0 && self.inv_dx == other.inv_dx && self.cells.len() == other.cells.len()
+    }
+
     /// Value at a location from [`Uniform1::locate`] of a table on the same grid.
     #[inline]
     pub fn at(&self, (i, f): (usize, f64)) -> f64 {

@@ -165,10 +165,7 @@ struct Electric {
     cell: CellTables,
     j_m: f64,
     n_s: f64,
-    n_p: f64,
     i_max: f64,
-    v_cell_min: f64,
-    v_cell_max: f64,
     soc_min: f64,
     soc_max: f64,
     ev_max_v: f64,
@@ -179,6 +176,10 @@ struct Electric {
     t_start: f64,
     inv_eta_start: f64,
     inv_q_as: f64,
+    /// n_s/n_p (cell to pack resistance), n_s·v_cell_min and n_s·v_cell_max [V].
+    r_scale: f64,
+    v_pack_min: f64,
+    v_pack_max: f64,
 }
 
 /// Which signal an index refers to.
@@ -234,6 +235,9 @@ pub struct Vehicle {
     el: Option<Electric>,
     /// Closed-throttle torque over engine speed (negative) [N·m].
     t_ct: crate::tables::Uniform1,
+    /// Full-load and closed-throttle torque together, when both are on one grid (the
+    /// ADVISOR correlation is; the Heywood curve is not).
+    eng_lim: Option<UniformPair>,
     ratios: Vec<f64>,
     signals: Vec<SignalInfo>,
     kinds: Vec<Sig>,
@@ -297,14 +301,14 @@ impl Vehicle {
             (Some((mc, cell)), Some(m), Some(b), Some(h)) => Some(Electric {
                 inv_q_as: 1.0 / (cell.capacity_ah * 3600.0 * b.cells_parallel as f64),
                 mc_lim: UniformPair::zip(&mc.max_torque_nm, &mc.min_torque_nm),
+                r_scale: b.cells_series as f64 / b.cells_parallel as f64,
+                v_pack_min: b.cells_series as f64 * b.cell_voltage_min_v,
+                v_pack_max: b.cells_series as f64 * b.cell_voltage_max_v,
                 mc,
                 cell,
                 j_m: m.inertia_kg_m2,
                 n_s: b.cells_series as f64,
-                n_p: b.cells_parallel as f64,
                 i_max: b.cell_current_max_a * b.cells_parallel as f64,
-                v_cell_min: b.cell_voltage_min_v,
-                v_cell_max: b.cell_voltage_max_v,
                 soc_min: b.soc_min,
                 soc_max: b.soc_max,
                 ev_max_v: h.ev_max_speed_kmh / 3.6,
@@ -394,12 +398,17 @@ impl Vehicle {
         let inv_r = 1.0 / r;
         let inv_lag = 1.0 / e.torque_lag_s;
         let inv_je = 1.0 / e.inertia_kg_m2;
+        let eng_lim = eng
+            .max_torque_nm
+            .same_grid(&t_ct)
+            .then(|| UniformPair::zip(&eng.max_torque_nm, &t_ct));
         let mut v = Vehicle {
             name: name.to_string(),
             fingerprint,
             params,
             eng,
             el,
+            eng_lim,
             t_ct,
             ratios,
             signals,
@@ -501,11 +510,11 @@ impl Vehicle {
         let s = soc.clamp(0.0, 1.0);
         let loc = el.cell.ocv_v.locate(s);
         let voc = el.n_s * el.cell.ocv_v.at(loc);
-        let rd = el.n_s / el.n_p * el.cell.r_dis_ohm.at(loc);
-        let rc = el.n_s / el.n_p * el.cell.r_chg_ohm.at(loc);
-        let i_dis = el.i_max.min((voc - el.n_s * el.v_cell_min).max(0.0) / rd);
-        let p_max = (voc * i_dis - rd * i_dis * i_dis).min(0.999 * voc * voc / (4.0 * rd));
-        let i_chg = el.i_max.min((el.n_s * el.v_cell_max - voc).max(0.0) / rc);
+        let rd = el.r_scale * el.cell.r_dis_ohm.at(loc);
+        let rc = el.r_scale * el.cell.r_chg_ohm.at(loc);
+        let i_dis = fmin(el.i_max, fmax(voc - el.v_pack_min, 0.0) / rd);
+        let p_max = fmin(voc * i_dis - rd * i_dis * i_dis, 0.999 * voc * voc / (4.0 * rd));
+        let i_chg = fmin(el.i_max, fmax(el.v_pack_max - voc, 0.0) / rc);
         let p_min = -(voc * i_chg + rc * i_chg * i_chg);
         (voc, rd, rc, p_max, p_min)
     }
@@ -563,8 +572,16 @@ impl Vehicle {
         let t_in_req = (t_out_dem + sw * (c0 + c1 * t_out_dem.abs())) * gk.inv_ig;
 
         // engine limits
-        let t_ct = self.closed_throttle(we);
-        let t_max = if running { self.eng.max_torque_nm.eval(we) } else { t_ct };
+        let (t_max, t_ct) = match (&self.eng_lim, running) {
+            (Some(lim), true) => {
+                let (t_max, t_ct) = lim.eval(we);
+                (t_max, t_ct * fclamp(we * 0.1, 0.0, 1.0))
+            }
+            _ => {
+                let t_ct = self.closed_throttle(we);
+                (if running { self.eng.max_torque_nm.eval(we) } else { t_ct }, t_ct)
+            }
+        };
         let t_aux = if conv_aux && running {
             p.aux_power_w / fmax(we, 0.5 * self.w_idle)
         } else {
@@ -678,11 +695,11 @@ impl Vehicle {
         let mut p_el = 0.0;
         if let Some(el) = &self.el {
             let mut lo = tm_lo;
-            if own && x[SOC] >= el.soc_max && inp.brk_en {
+            if own & (x[SOC] >= el.soc_max) & inp.brk_en {
                 lo = fmax(lo, 0.0);
             }
             let mut hi = tm_hi;
-            if own && x[SOC] <= el.soc_min && inp.ice_en {
+            if own & (x[SOC] <= el.soc_min) & inp.ice_en {
                 hi = fmin(hi, 0.0);
             }
             tm = fclamp(tm, fmin(lo, 0.0), fmax(hi, 0.0));
@@ -741,7 +758,7 @@ impl Vehicle {
         let f_pt = (t_out_nom - sw * l_gb) * self.inv_r;
         let f_brk_max = if inp.brk_en { self.m_g } else { 0.0 };
         let mut f_brk = if f_dem < f_pt { fmax(f_pt - f_dem, 0.0) } else { 0.0 };
-        if f_dem > 0.0 && own {
+        if (f_dem > 0.0) & own {
             // a replayed split may command more machine force than wanted: brakes take the excess
             f_brk = 0.0;
         }
@@ -761,8 +778,8 @@ impl Vehicle {
         };
         // power-limited: the demand exceeds what the powertrain could give in this gear at full
         // load (not a transient such as a shift's torque interruption)
-        let power_limited = f_dem > f_max_pt + 20.0 && e > 0.5 / 3.6;
-        let brake_sat = f_dem < 0.0 && f_w > f_dem + 20.0 && f_brk >= f_brk_max;
+        let power_limited = (f_dem > f_max_pt + 20.0) & (e > 0.5 / 3.6);
+        let brake_sat = (f_dem < 0.0) & (f_w > f_dem + 20.0) & (f_brk >= f_brk_max);
 
         // dynamics
         let a = (f_w - f_road) * gk.inv_m_eff[usize::from(locked)];
@@ -778,7 +795,8 @@ impl Vehicle {
             dx[WE] = dw;
         }
         dx[TE] = (te_cmd - x[TE]) * self.inv_lag;
-        let windup = (power_limited && e > 0.0) || (brake_sat && e < 0.0) || (stopping && v.abs() < 0.5);
+        // `&`/`|`, not `&&`/`||`: no side effects, and branch-free evaluation is cheaper here
+        let windup = (power_limited & (e > 0.0)) | (brake_sat & (e < 0.0)) | (stopping & (v.abs() < 0.5));
         dx[INT] = if windup { 0.0 } else { self.ki_m * e };
         dx[SOC] = soc_dot + inp.soc_dist;
         dx[FUEL] = fuel;
@@ -1603,7 +1621,7 @@ impl DynamicModel for Vehicle {
                 info.name
             )));
         }
-        let name = info.name.clone();
+        let name = info.name.as_str();
         let inp = &mut self.st.inp;
         match kind {
             Sig::SpeedRef => inp.speed_ref = value,
@@ -1625,12 +1643,12 @@ impl DynamicModel for Vehicle {
                 }
                 inp.gear_req = value;
             }
-            Sig::IceEn => inp.ice_en = flag(value, &name)?,
-            Sig::EmEn => inp.em_en = flag(value, &name)?,
-            Sig::BrkEn => inp.brk_en = flag(value, &name)?,
+            Sig::IceEn => inp.ice_en = flag(value, name)?,
+            Sig::EmEn => inp.em_en = flag(value, name)?,
+            Sig::BrkEn => inp.brk_en = flag(value, name)?,
             Sig::SocDist => inp.soc_dist = value,
             Sig::FuelAdd => inp.fuel_add = value,
-            Sig::SplitEn => inp.split_en = flag(value, &name)?,
+            Sig::SplitEn => inp.split_en = flag(value, name)?,
             Sig::SplitF => inp.split_f = value,
             Sig::SocInit => {
                 if !(0.0..=1.0).contains(&value) {
