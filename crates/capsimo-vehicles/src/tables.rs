@@ -724,4 +724,36 @@ mod tests {
         let m = Uniform2::from_fn((0.0, 2.0, 3), (0.0, 4.0, 5), |x, y| 2.0 * x + 3.0 * y + 1.0);
         assert!((m.eval(1.3, 2.7) - (2.6 + 8.1 + 1.0)).abs() < 1e-12);
     }
+
+    #[test]
+    fn paired_tables_read_bit_for_bit_what_the_single_tables_read() {
+        let a = Uniform1::resample(&[0.0, 2.0, 5.0, 9.0], &[1.0, -3.0, 4.5, 0.25], 37);
+        let b = Uniform1::resample(&[0.0, 1.0, 9.0], &[0.0, 7.0, -2.0], 37);
+        let p = UniformPair::zip(&a, &b);
+        for k in -20..=200 {
+            let x = k as f64 * 0.0517;
+            let (pa, pb) = p.eval(x);
+            assert_eq!(pa.to_bits(), a.eval(x).to_bits(), "x = {x}");
+            assert_eq!(pb.to_bits(), b.at(a.locate(x)).to_bits(), "x = {x}");
+        }
+        // a second table on a coarser grid has no cells where the first has: NaN, as `at` gives
+        let short = Uniform1::resample(&[0.0, 9.0], &[0.0, 1.0], 5);
+        assert!(UniformPair::zip(&a, &short).eval(8.9).1.is_nan());
+        assert!(a.same_grid(&b) && !a.same_grid(&short));
+    }
+
+    #[test]
+    fn fast_min_max_clamp_agree_with_std_and_keep_nan() {
+        for x in [-2.5, -1.0, -0.3, 0.0, 0.7, 1.0, 3.0] {
+            assert_eq!(fclamp(x, -1.0, 1.0), x.clamp(-1.0, 1.0));
+            assert_eq!(fmax(x, 0.5), x.max(0.5));
+            assert_eq!(fmin(x, 0.5), x.min(0.5));
+        }
+        assert!(fclamp(f64::NAN, 0.0, 1.0).is_nan());
+        assert_eq!(fmax(f64::NAN, 0.5), 0.5);
+        assert_eq!(fmin(f64::NAN, 0.5), 0.5);
+        // the u32 cell index floors like the former usize one, and NaN goes to cell 0
+        assert_eq!(cell_index(3.999_999), 3);
+        assert_eq!(cell_index(f64::NAN), 0);
+    }
 }

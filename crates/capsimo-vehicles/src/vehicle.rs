@@ -1223,7 +1223,8 @@ impl Vehicle {
                 }
             }
             self.after_substep();
-            if self.st.x.iter().any(|v| !v.is_finite()) {
+            // v·0 is NaN exactly for a non-finite v: one sum instead of a test per state
+            if self.st.x.iter().fold(0.0, |acc, v| acc + v * 0.0).is_nan() {
                 return Err(ModelError::new(format!("non-finite state at t = {} s", self.st.t)));
             }
         }
