@@ -360,3 +360,40 @@ fn dopri_agrees_with_rk4() {
     assert!((a.1 - b.1).abs() < 2e-3, "{a:?} {b:?}");
     assert!((a.0 - b.0).abs() < 0.05 * a.0.max(1e-3), "{a:?} {b:?}");
 }
+
+/// Engine alone at a small negative wheel force (between zero and the engine's
+/// drag): the engine must settle on the Willans line with a small, steady fuel
+/// flow, not limit-cycle between fuel on and fuel cut. Map generation needs
+/// those points stationary (paper Section 3.5).
+#[test]
+fn small_overrun_loads_settle_engine_alone() {
+    let mut m = builtin("conventional", None).unwrap();
+    set(m.as_mut(), "gear_request", 3.0);
+    set(m.as_mut(), "speed_ref", 15.0);
+    run_for(m.as_mut(), 40.0);
+    let road = get(m.as_ref(), "road_load_force");
+    // ask for 150 N of net braking from the powertrain: well inside the engine's drag in 3rd
+    set(m.as_mut(), "wheel_load_force", -road - 150.0);
+    run_for(m.as_mut(), 30.0);
+    let (mut f_lo, mut f_hi, mut v_lo, mut v_hi) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for _ in 0..50 {
+        m.step(0.1).unwrap();
+        let f = get(m.as_ref(), "fuel_flow");
+        let v = get(m.as_ref(), "wheel_speed");
+        (f_lo, f_hi, v_lo, v_hi) = (f_lo.min(f), f_hi.max(f), v_lo.min(v), v_hi.max(v));
+    }
+    let fw = get(m.as_ref(), "wheel_force");
+    assert!(
+        (fw + 150.0).abs() < 5.0,
+        "force not held: F_w = {fw} N (road {road} N), v {v_lo}..{v_hi}, fuel {f_lo}..{f_hi}"
+    );
+    assert!(
+        v_hi - v_lo < 0.01 && (v_lo - 15.0).abs() < 0.05,
+        "speed not steady: {v_lo}..{v_hi}"
+    );
+    assert!(
+        f_lo > 0.0,
+        "fuel cut engaged at a load the engine can meet with fuel on"
+    );
+    assert!(f_hi - f_lo < 1e-3 * f_hi, "fuel flow not steady: {f_lo}..{f_hi} kg/s");
+}

@@ -26,7 +26,7 @@ const SLIP_FULL: f64 = 30.0;
 /// Engine speed controller gain [N·m/(rad/s)] (idle, launch, synchronisation).
 const K_GOV: f64 = 1.0;
 /// Model version: part of the identity fingerprint.
-pub const MODEL_VERSION: &str = "capsimo-vehicles/1";
+pub const MODEL_VERSION: &str = "capsimo-vehicles/2";
 
 // Continuous state layout.
 const V: usize = 0; // vehicle speed [m/s]
@@ -742,8 +742,18 @@ impl Vehicle {
         let _ = p_el;
 
         // fuel
+        // Fuel below zero brake torque follows the Willans line: fuelling falls linearly from
+        // its zero-torque value to nothing at the closed-throttle (motoring) torque, so the
+        // engine can deliver any torque in [t_ct, t_max] with a fuel flow continuous in torque.
+        // A jump to fuel cut at zero torque instead made the driver limit-cycle between fuel
+        // on and fuel cut at small negative loads, and those operating points never settled.
         let fuel = if running && !d.fuel_cut {
-            self.eng.fuel_kg_s.eval(we, fmax(te, 0.0))
+            let f0 = self.eng.fuel_kg_s.eval(we, fmax(te, 0.0));
+            if te < 0.0 && t_ct < 0.0 {
+                f0 * fclamp((te - t_ct) / -t_ct, 0.0, 1.0)
+            } else {
+                f0
+            }
         } else {
             0.0
         };
@@ -977,10 +987,18 @@ impl Vehicle {
                 o.t_in_req + aux_w / we.max(1.0)
             };
             let min_cut = cut_rpm * RPM;
-            // accelerator released (no positive brake torque wanted) above the cut-off speed
-            if !d.fuel_cut && demand <= 0.0 && we > min_cut {
+            // Overrun above the cut-off speed. With the machine helping (HEV), any negative
+            // demand goes to the machine and the engine closes its throttle. Engine alone, the
+            // engine meets demands down to its closed-throttle torque with fuel on (Willans line
+            // in the derivative), and the fuel is cut only when the demand is at or below it.
+            let cut_at = if hev && inp.em_en {
+                0.0
+            } else {
+                self.closed_throttle(we)
+            };
+            if !d.fuel_cut && demand <= cut_at && we > min_cut {
                 d.fuel_cut = true;
-            } else if d.fuel_cut && (demand > 5.0 || we < 0.95 * min_cut) {
+            } else if d.fuel_cut && (demand > cut_at + 5.0 || we < 0.95 * min_cut) {
                 d.fuel_cut = false;
             }
         } else {
