@@ -8,9 +8,12 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use capsimo::cycle::{DriveCycle, SpeedUnit};
 use capsimo::map::{write_csv, write_json, write_mat, write_npz};
-use capsimo::model::ModelFactory;
+use capsimo::model::{InterfaceSpec, ModelFactory, Role};
 use capsimo::simplify::{generate, Job, Observer, Progress};
 use capsimo::study::{Configuration, Study};
+use capsimo_fmi::import::signals_of;
+use capsimo_fmi::worker::{WorkerCommand, WorkerFactory};
+use capsimo_fmi::{read_description, Fmu, FmuFactory, InstanceOptions, ModelDescription};
 use capsimo_vehicles::{VehicleFactory, VehicleParams};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
@@ -32,10 +35,37 @@ pub struct Args {
     /// Map cache folder (default: the study's cache_dir, else OUT/cache).
     #[arg(long)]
     pub cache_dir: Option<PathBuf>,
+    /// Run every FMU instance in its own worker process: an FMU that crashes
+    /// fails the run with an error (finished chains are kept; run again to
+    /// resume) instead of taking capsimo down. Slower (one pipe round trip per call).
+    #[arg(long)]
+    pub isolate_fmu: bool,
 }
 
-/// The factory of a configuration's model.
+/// How FMU models of a study are run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FmuRunOptions {
+    /// Every instance in its own worker process (`capsimo fmu worker`), so
+    /// that an FMU that crashes fails the call with an error instead of
+    /// taking capsimo down; finished chains stay in the journal.
+    pub isolate: bool,
+}
+
+/// The factory of a configuration's model, FMUs run in process.
 pub fn factory_for(study: &Study, c: &Configuration) -> anyhow::Result<Box<dyn ModelFactory>> {
+    factory_for_with(study, c, FmuRunOptions::default())
+}
+
+/// The factory of a configuration's model: a built-in vehicle (with the
+/// configuration's vehicle file over its defaults) or an `.fmu` (path relative
+/// to the study) bound through the configuration's signal map, else through
+/// the FMU's own spec (FMUs exported by capsimo name their variables after
+/// the roles).
+pub fn factory_for_with(
+    study: &Study,
+    c: &Configuration,
+    fmu_run: FmuRunOptions,
+) -> anyhow::Result<Box<dyn ModelFactory>> {
     let Some(model) = &c.model else {
         bail!(
             "configuration '{}' brings its own maps; there is no model to simplify",
@@ -59,10 +89,92 @@ pub fn factory_for(study: &Study, c: &Configuration) -> anyhow::Result<Box<dyn M
         };
         return Ok(Box::new(VehicleFactory::new(name, params.as_ref())?));
     }
+    if model.to_ascii_lowercase().ends_with(".fmu") {
+        return fmu_factory(study, c, &study.resolve(Path::new(model)), fmu_run)
+            .with_context(|| format!("configuration '{}': model '{model}'", c.name));
+    }
     bail!(
-        "configuration '{}': model '{model}': FMU models are not yet wired into `capsimo simplify` (use a built-in model)",
-        c.name
+        "configuration '{}': model '{model}' is neither builtin:NAME ({}) nor a path to an .fmu",
+        c.name,
+        capsimo_vehicles::builtin_names().join(", ")
     )
+}
+
+fn fmu_factory(
+    study: &Study,
+    c: &Configuration,
+    path: &Path,
+    fmu_run: FmuRunOptions,
+) -> anyhow::Result<Box<dyn ModelFactory>> {
+    if c.vehicle.is_some() {
+        bail!("'vehicle' is a parameter file for built-in models; an FMU carries its own parameters");
+    }
+    let map_spec = match &c.signal_map {
+        Some(p) => {
+            let map = study.resolve(p);
+            let text = std::fs::read_to_string(&map).with_context(|| format!("reading {}", map.display()))?;
+            Some(InterfaceSpec::from_toml(&text, &map.display().to_string())?)
+        }
+        None => None,
+    };
+    let no_spec = || {
+        anyhow::anyhow!(
+            "{} was not exported by capsimo, so its variables are not named after the roles: \
+             give configuration '{}' a signal_map (a TOML file with a [roles] table)",
+            path.display(),
+            c.name
+        )
+    };
+    if fmu_run.isolate {
+        let md = read_description(path)?;
+        let spec = match map_spec {
+            Some(s) => s,
+            None => capsimo_default_spec(&md).ok_or_else(no_spec)?,
+        };
+        let command = WorkerCommand {
+            program: std::env::current_exe().context("cannot find the capsimo executable for the FMU workers")?,
+            args: vec!["fmu".into(), "worker".into()],
+        };
+        let starts = study_starts(study, &spec);
+        return Ok(Box::new(WorkerFactory::new(path, command, starts, spec)?));
+    }
+    let fmu = Fmu::open(path)?;
+    let spec = match map_spec {
+        Some(s) => s,
+        None => fmu.default_spec().ok_or_else(no_spec)?,
+    };
+    let opts = InstanceOptions {
+        starts: study_starts(study, &spec),
+        ..InstanceOptions::default()
+    };
+    Ok(Box::new(FmuFactory::new(fmu, opts, spec)?))
+}
+
+/// Start values the study fixes: the initial soc (optimize.soc_initial) on
+/// the variable bound to `soc_initial`. A built-in vehicle takes a soc_initial
+/// set right after reset at once; an FMU variable of that role is usually a
+/// fixed parameter, which FMI only lets change before initialization (the
+/// importer keeps such a value for the next reset), so the cycle runs of
+/// `capsimo run` would otherwise start from the FMU's own default.
+fn study_starts(study: &Study, spec: &InterfaceSpec) -> Vec<(String, f64)> {
+    spec.get(Role::SocInitial)
+        .map(|b| vec![(b.signal.clone(), b.from_si(study.optimize.soc_initial))])
+        .unwrap_or_default()
+}
+
+/// The spec `Fmu::default_spec` gives, from the description alone, so that
+/// isolated runs never load the FMU's library into capsimo itself.
+fn capsimo_default_spec(md: &ModelDescription) -> Option<InterfaceSpec> {
+    if !md.generation_tool.starts_with("capsimo") {
+        return None;
+    }
+    let (signals, _) = signals_of(md);
+    let roles: Vec<Role> = Role::ALL
+        .iter()
+        .copied()
+        .filter(|r| signals.iter().any(|s| s.name == r.key() && r.accepts(s.causality)))
+        .collect();
+    Some(InterfaceSpec::identity(&roles))
 }
 
 /// The study's cycle: a built-in name, or a CSV path relative to the study.
@@ -165,7 +277,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let bar = Bar::new();
     let mut entries = Vec::new();
     for c in configs {
-        let factory = factory_for(&study, c)?;
+        let factory = factory_for_with(
+            &study,
+            c,
+            FmuRunOptions {
+                isolate: args.isolate_fmu,
+            },
+        )?;
         let job = Job {
             factory: factory.as_ref(),
             powertrain: c.powertrain,
@@ -175,7 +293,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             cache_dir: Some(&cache_dir),
             compare_fixed_stop: args.compare_fixed_stop,
         };
-        let outcome = generate(&job, &bar).with_context(|| format!("simplifying configuration '{}'", c.name))?;
+        let outcome = generate(&job, &bar).with_context(|| {
+            format!(
+                "simplifying configuration '{}' (finished chains are kept in {}; the same command resumes)",
+                c.name,
+                cache_dir.display()
+            )
+        })?;
         let dir = args.out.join(&c.name);
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         for r in &outcome.report.maps {
