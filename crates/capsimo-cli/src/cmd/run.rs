@@ -10,10 +10,7 @@ use std::sync::Mutex;
 
 use anyhow::Context;
 use capsimo::map::{write_csv, write_json, MapSet};
-use capsimo::model::{
-    Binding, BoundModel, Causality, DynamicModel, InterfaceSpec, ModelError, ModelFactory, ModelIdentity, ModelResult,
-    Powertrain, Role, SavedState, SignalInfo,
-};
+use capsimo::model::{BoundModel, ModelFactory};
 use capsimo::optimize::{replay_split, trace_from_run, SplitPlan};
 use capsimo::sim::{run_cycle, CycleRun, CycleRunOptions};
 use capsimo::simplify::{generate, Job, Observer, Progress};
@@ -72,112 +69,6 @@ impl Observer for Log {
     }
 }
 
-/// A conventional car whose model has no engine-enable input (its engine may
-/// always run) seen with a constant `ice_enable` = 1, because map generation
-/// asks for that role for every f_ICE. Setting it to 0 is refused: such a car
-/// cannot drive without its engine.
-struct EngineAlwaysEnabled {
-    inner: Box<dyn DynamicModel>,
-    signals: Vec<SignalInfo>,
-    enable: usize,
-}
-
-const ALWAYS_ENABLED_SIGNAL: &str = "ice_enable";
-
-impl DynamicModel for EngineAlwaysEnabled {
-    fn identity(&self) -> ModelIdentity {
-        self.inner.identity()
-    }
-    fn signals(&self) -> &[SignalInfo] {
-        &self.signals
-    }
-    fn reset(&mut self) -> ModelResult<()> {
-        self.inner.reset()
-    }
-    fn set(&mut self, signal: usize, value: f64) -> ModelResult<()> {
-        if signal == self.enable {
-            return if value == 1.0 {
-                Ok(())
-            } else {
-                Err(ModelError::new(format!(
-                    "{ALWAYS_ENABLED_SIGNAL} = {value}: the engine of a conventional car cannot be switched off"
-                )))
-            };
-        }
-        self.inner.set(signal, value)
-    }
-    fn get(&self, signal: usize) -> ModelResult<f64> {
-        if signal == self.enable {
-            Ok(1.0)
-        } else {
-            self.inner.get(signal)
-        }
-    }
-    fn step(&mut self, dt_s: f64) -> ModelResult<()> {
-        self.inner.step(dt_s)
-    }
-    fn time(&self) -> f64 {
-        self.inner.time()
-    }
-    fn can_save_state(&self) -> bool {
-        self.inner.can_save_state()
-    }
-    fn save_state(&mut self) -> ModelResult<SavedState> {
-        self.inner.save_state()
-    }
-    fn restore_state(&mut self, state: &SavedState) -> ModelResult<()> {
-        self.inner.restore_state(state)
-    }
-    fn default_spec(&self) -> Option<InterfaceSpec> {
-        self.inner
-            .default_spec()
-            .map(|s| s.with(Role::IceEnable, Binding::new(ALWAYS_ENABLED_SIGNAL)))
-    }
-}
-
-struct EngineAlwaysEnabledFactory {
-    inner: Box<dyn ModelFactory>,
-}
-
-impl ModelFactory for EngineAlwaysEnabledFactory {
-    fn identity(&self) -> ModelIdentity {
-        self.inner.identity()
-    }
-    fn create(&self) -> ModelResult<Box<dyn DynamicModel>> {
-        let inner = self.inner.create()?;
-        let mut signals = inner.signals().to_vec();
-        let enable = signals.len();
-        signals.push(
-            SignalInfo::new(
-                ALWAYS_ENABLED_SIGNAL,
-                Causality::Input,
-                "1",
-                "u_ICE of a conventional car: always 1 (added by capsimo run)",
-            )
-            .with_start(1.0),
-        );
-        Ok(Box::new(EngineAlwaysEnabled { inner, signals, enable }))
-    }
-    fn spec(&self) -> InterfaceSpec {
-        self.inner
-            .spec()
-            .with(Role::IceEnable, Binding::new(ALWAYS_ENABLED_SIGNAL))
-    }
-    fn max_instances(&self) -> usize {
-        self.inner.max_instances()
-    }
-}
-
-/// The factory of a configuration, with the engine-enable shim for a
-/// conventional car whose spec lacks `ice_enable`.
-fn factory_with_shim(study: &Study, c: &capsimo::study::Configuration) -> anyhow::Result<Box<dyn ModelFactory>> {
-    let f = factory_for(study, c)?;
-    if c.powertrain == Powertrain::Conventional && f.spec().get(Role::IceEnable).is_none() {
-        return Ok(Box::new(EngineAlwaysEnabledFactory { inner: f }));
-    }
-    Ok(f)
-}
-
 pub fn run(args: Args) -> anyhow::Result<()> {
     let study = match &args.study {
         Some(p) => Study::load(p)?,
@@ -206,7 +97,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             prepared.extend(prepare_from_files(&one)?);
             continue;
         }
-        let factory = factory_with_shim(&study, c)?;
+        let factory = factory_for(&study, c)?;
         eprintln!(
             "{}: simplifying {} into quasi-static maps ...",
             c.name,

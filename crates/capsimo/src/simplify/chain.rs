@@ -108,9 +108,10 @@ impl<'a> ChainRunner<'a> {
     /// Check that the model has the roles this map needs.
     pub fn required_roles(kind: MapKind) -> &'static [Role] {
         match kind {
+            // u_ICE is not needed for f_ICE: a model without it (a conventional car) cannot
+            // switch its engine off, which is the state f_ICE needs anyway.
             MapKind::Ice => &[
                 Role::GearRequest,
-                Role::IceEnable,
                 Role::BrakeEnable,
                 Role::SpeedRef,
                 Role::WheelLoadForce,
@@ -169,7 +170,7 @@ impl<'a> ChainRunner<'a> {
         m.set(Role::GearRequest, f64::from(gear))?;
         match grid.kind {
             MapKind::Ice => {
-                m.set(Role::IceEnable, 1.0)?;
+                m.set_if_bound(Role::IceEnable, 1.0)?;
                 m.set_if_bound(Role::EmEnable, 0.0)?;
                 m.set(Role::BrakeEnable, 1.0)?;
             }

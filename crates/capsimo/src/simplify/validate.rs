@@ -184,7 +184,7 @@ fn run_single_source(
     };
     m.reset()?;
     m.set(Role::GearRequest, 0.0)?;
-    m.set(Role::IceEnable, ice)?;
+    m.set_if_bound(Role::IceEnable, ice)?; // required for f_EM, absent in a conventional car
     m.set_if_bound(Role::EmEnable, em)?;
     m.set(Role::BrakeEnable, 1.0)?;
     m.set(Role::WheelLoadForce, 0.0)?;
