@@ -17,7 +17,7 @@ use capsimo::simplify::{generate, Job, Observer, Progress};
 use capsimo::study::Study;
 
 use super::optimize::{evaluate_all, prepare_from_files, sanitize, write_outputs, Prepared};
-use super::simplify::{factory_for, study_cycle};
+use super::simplify::{factory_for_with, study_cycle, FmuRunOptions};
 
 /// Arguments of `capsimo run`.
 #[derive(clap::Args)]
@@ -33,6 +33,10 @@ pub struct Args {
     /// Map cache folder (default: the study's cache_dir, else OUT/cache).
     #[arg(long)]
     pub cache_dir: Option<PathBuf>,
+    /// Run every FMU instance in its own worker process, so that an FMU that crashes fails the
+    /// run with an error (finished chains are kept; run again to resume). Slower.
+    #[arg(long)]
+    pub isolate_fmu: bool,
 }
 
 /// Prints phases and notes, and progress at most every few seconds (only on a terminal).
@@ -97,7 +101,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             prepared.extend(prepare_from_files(&one)?);
             continue;
         }
-        let factory = factory_for(&study, c)?;
+        let factory = factory_for_with(
+            &study,
+            c,
+            FmuRunOptions {
+                isolate: args.isolate_fmu,
+            },
+        )?;
         eprintln!(
             "{}: simplifying {} into quasi-static maps ...",
             c.name,
