@@ -51,11 +51,6 @@ pub struct FmuRunOptions {
     pub isolate: bool,
 }
 
-/// The factory of a configuration's model, FMUs run in process.
-pub fn factory_for(study: &Study, c: &Configuration) -> anyhow::Result<Box<dyn ModelFactory>> {
-    factory_for_with(study, c, FmuRunOptions::default())
-}
-
 /// The factory of a configuration's model: a built-in vehicle (with the
 /// configuration's vehicle file over its defaults) or an `.fmu` (path relative
 /// to the study) bound through the configuration's signal map, else through
