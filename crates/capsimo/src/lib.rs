@@ -10,8 +10,8 @@ pub mod study;
 
 pub use error::{Error, Result};
 pub mod cycle;
-pub mod sim;
 pub mod map;
-pub mod simplify;
-pub mod quasistatic;
 pub mod optimize;
+pub mod quasistatic;
+pub mod sim;
+pub mod simplify;

@@ -1,12 +1,12 @@
 //! Model simplification (paper Sections 3.3–3.7): steady-state detection, grids,
 //! warm-start chains, region limits, validation and refinement.
 
-pub mod steady;
 pub mod chain;
 pub mod generate;
 pub mod grid;
 pub mod journal;
 pub mod progress;
+pub mod steady;
 #[doc(hidden)]
 pub mod testmodel;
 pub mod validate;
