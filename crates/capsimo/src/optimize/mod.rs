@@ -8,14 +8,15 @@ mod replay;
 
 pub use replay::{replay_split, trace_from_run, SplitPlan, REPLAY_SOC_GAIN_N};
 
+use std::sync::Mutex;
 use std::time::Instant;
 
 use capsimo_dp::{backward_1d, CostLayout, DpError, Problem1d, RegularGrid, StageTables, Terminal};
 use rayon::prelude::*;
 
 use crate::quasistatic::{
-    simulate_conventional, simulate_parallel, soc_rate_per_s, stages_from_trace, FuelMap, ParallelProblem, Run, SocMap,
-    Stage, Trace,
+    simulate_conventional, simulate_parallel, soc_rate_per_s, stages_from_trace, FuelMap, ParallelProblem, Run,
+    SocGridRates, SocMap, Stage, Trace,
 };
 use crate::study::{FinalState, OptimizeSettings};
 use crate::{Error, Result};
@@ -55,6 +56,26 @@ impl Optimum {
 struct Kernel<'p, 'a> {
     p: &'p ParallelProblem<'a>,
     nu: usize,
+    /// The soc grid's brackets in f_EM's soc breakpoints (None: point by point).
+    rates: Option<SocGridRates>,
+    /// The grid `rates` was made for (a fill on another grid goes point by point).
+    grid: RegularGrid,
+    /// Per-breakpoint rates of the stage being filled (stages are filled one at a time).
+    scratch: Mutex<Vec<f64>>,
+}
+
+impl<'p, 'a> Kernel<'p, 'a> {
+    fn new(p: &'p ParallelProblem<'a>, grid: &RegularGrid) -> Self {
+        let nu = p.max_controls();
+        let socs = grid.values();
+        Kernel {
+            p,
+            nu,
+            rates: SocGridRates::new(p.em_map(), &socs),
+            grid: *grid,
+            scratch: Mutex::new(Vec::new()),
+        }
+    }
 }
 
 impl Problem1d for Kernel<'_, '_> {
@@ -76,6 +97,16 @@ impl Problem1d for Kernel<'_, '_> {
         let u = self.p.controls_n(k);
         let s = self.p.stages[k];
         let em = self.p.em_map();
+        if let Some(rates) = self
+            .rates
+            .as_ref()
+            .filter(|r| r.len() == grid.len() && *grid == self.grid)
+        {
+            // A poisoned lock only means an earlier fill panicked; the scratch is rewritten anyway.
+            let mut scratch = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
+            rates.fill_stage(em, &s, u, nu, s.dt_s, f64::INFINITY, &mut scratch, dx);
+            return Ok(());
+        }
         dx.par_chunks_mut(nu).enumerate().for_each(|(i, row)| {
             let soc = grid.value(i);
             for (d, &f) in row.iter_mut().zip(u) {
@@ -264,10 +295,7 @@ pub fn optimize_parallel(stages: &[Stage], fuel: &dyn FuelMap, em: &dyn SocMap, 
     )?;
     let grid = RegularGrid::new(setup.soc_min, setup.soc_max, setup.soc_points)
         .map_err(|e| Error::config("study", "optimize.soc_points", e.to_string()))?;
-    let kernel = Kernel {
-        p: &p,
-        nu: p.max_controls(),
-    };
+    let kernel = Kernel::new(&p, &grid);
     let sol = backward_1d(&kernel, &grid, &setup.final_soc.terminal(grid.step()))
         .map_err(|e| dp_error(e, stages, setup, false))?;
     let traj = sol
@@ -599,6 +627,25 @@ struct SocHeld<'a> {
     inner: &'a dyn SocMap,
     lo: f64,
     hi: f64,
+    /// lo, the inner breakpoints strictly between, hi: where the held map is
+    /// linear in between; None unless the inner map declares breakpoints that
+    /// cover [lo, hi].
+    levels: Option<Vec<f64>>,
+}
+
+impl<'a> SocHeld<'a> {
+    fn new(inner: &'a dyn SocMap, lo: f64, hi: f64) -> Self {
+        let levels = inner.soc_breakpoints().and_then(|b| {
+            let covers = lo < hi && b.first().is_some_and(|&f| f <= lo) && b.last().is_some_and(|&l| l >= hi);
+            covers.then(|| {
+                let mut v = vec![lo];
+                v.extend(b.iter().copied().filter(|&x| x > lo && x < hi));
+                v.push(hi);
+                v
+            })
+        });
+        SocHeld { inner, lo, hi, levels }
+    }
 }
 
 impl SocMap for SocHeld<'_> {
@@ -608,6 +655,12 @@ impl SocMap for SocHeld<'_> {
     }
     fn em_force_limits_n(&self, gear: u32, v_mps: f64, soc: f64) -> Option<(f64, f64)> {
         self.inner.em_force_limits_n(gear, v_mps, soc.clamp(self.lo, self.hi))
+    }
+    fn soc_breakpoints(&self) -> Option<&[f64]> {
+        self.levels.as_deref()
+    }
+    fn locate_soc(&self, soc: f64) -> Option<(usize, f64)> {
+        crate::quasistatic::locate_in(self.levels.as_deref()?, soc.clamp(self.lo, self.hi))
     }
 }
 
@@ -625,11 +678,7 @@ fn rule_based_comparison(
     at.push(at_time(time_s, soc, last));
     let lo = at.iter().copied().fold(setup.soc_min, f64::min);
     let hi = at.iter().copied().fold(setup.soc_max, f64::max);
-    let held = SocHeld {
-        inner: em,
-        lo: setup.soc_min,
-        hi: setup.soc_max,
-    };
+    let held = SocHeld::new(em, setup.soc_min, setup.soc_max);
     let em: &dyn SocMap = &held;
     let p = ParallelProblem::new(stages.to_vec(), fuel, em, setup.control_points, lo, hi)?;
     let policy = recover_em_policy(&p, &at)?;

@@ -203,3 +203,76 @@ fn convergence_sweep_tightens() {
     let fine = pts[2].fuel_kg;
     assert!((pts[1].fuel_kg - fine).abs() <= (pts[0].fuel_kg - fine).abs() + 1e-12);
 }
+
+/// f_EM held beyond a soc window inside its axis: the grid table still equals
+/// the point-by-point rates (window edges off the breakpoints, clamped socs).
+#[test]
+fn held_map_table_equals_point_by_point_rates() {
+    use crate::quasistatic::soc_table_tests::{assert_table_matches, synthetic_em_map, test_socs};
+    let q = synthetic_em_map();
+    let em = crate::quasistatic::EmMap::new(&q).unwrap();
+    let held = SocHeld::new(&em, 0.3, 0.62);
+    assert_eq!(held.soc_breakpoints(), Some(&[0.3, 0.35, 0.5, 0.62][..]));
+    let (nan, fin) = assert_table_matches(&held, &test_socs());
+    assert!(nan > 0 && fin > nan);
+    // A window beyond the axis is not linear between declared levels: point by point.
+    assert!(SocHeld::new(&em, 0.1, 0.6).soc_breakpoints().is_none());
+}
+
+/// The DP kernel's table fill with the breakpoint table equals its
+/// point-by-point fill on every stage (and the padding stays infeasible).
+#[test]
+fn kernel_fill_uses_the_table_and_matches_point_by_point() {
+    use crate::quasistatic::soc_table_tests::synthetic_em_map;
+    let q = synthetic_em_map();
+    let em = crate::quasistatic::EmMap::new(&q).unwrap();
+    let fuel = QuadraticFuel {
+        f_max_n: 3000.0,
+        ..FUEL
+    };
+    let st: Vec<Stage> = [
+        (1.3, 300.0, 1),
+        (2.0, -700.0, 2),
+        (0.01, 0.0, 1),
+        (0.8, -50.0, 0),
+        (2.5, 900.0, 2),
+    ]
+    .iter()
+    .enumerate()
+    .map(|(k, &(v, f, g))| Stage {
+        t_s: k as f64,
+        dt_s: 0.5,
+        v_mps: v,
+        f_w_n: f,
+        gear: g,
+    })
+    .collect();
+    let p = ParallelProblem::new(st, &fuel, &em, 31, 0.2, 0.8).unwrap();
+    let grid = RegularGrid::new(0.2, 0.8, 41).unwrap();
+    let fast = Kernel::new(&p, &grid);
+    assert!(fast.rates.is_some());
+    let slow = Kernel {
+        rates: None,
+        ..Kernel::new(&p, &grid)
+    };
+    let (mut nan, mut fin) = (0, 0);
+    for k in 0..p.len() {
+        let mut a = StageTables::new(grid.len(), fast.nu, CostLayout::PerControl);
+        let mut b = StageTables::new(grid.len(), fast.nu, CostLayout::PerControl);
+        fast.fill(k, &grid, &mut a).unwrap();
+        slow.fill(k, &grid, &mut b).unwrap();
+        assert_eq!(a.cost(), b.cost());
+        for (x, y) in a.dx().iter().zip(b.dx()) {
+            if y.is_nan() {
+                assert!(x.is_nan());
+                nan += 1;
+            } else if y.is_infinite() {
+                assert_eq!(x, y);
+            } else {
+                assert!((x - y).abs() <= 1e-12 * y.abs().max(1e-3 * 0.5), "{x} vs {y}");
+                fin += 1;
+            }
+        }
+    }
+    assert!(fin > 0, "{nan} NaN, {fin} finite");
+}

@@ -166,22 +166,36 @@ impl<'a> EmMap<'a> {
     }
 }
 
-impl SocMap for EmMap<'_> {
-    fn soc_dot_per_s(&self, gear: u32, v_mps: f64, f_em_n: f64, soc: f64) -> f64 {
-        // A soc that left the axis by round-off only (the DP lands on the
-        // window's edges exactly, a re-simulation a few ulps beyond) is on it.
+impl EmMap<'_> {
+    /// A soc that left the axis by round-off only (the DP lands on the
+    /// window's edges exactly, a re-simulation a few ulps beyond) is on it.
+    fn snap_soc(&self, soc: f64) -> f64 {
         let tol = SOC_EDGE_TOL * (self.soc_hi - self.soc_lo);
-        let soc = if (self.soc_lo - tol..self.soc_lo).contains(&soc) {
+        if (self.soc_lo - tol..self.soc_lo).contains(&soc) {
             self.soc_lo
         } else if (self.soc_hi..self.soc_hi + tol).contains(&soc) {
             self.soc_hi
         } else {
             soc
-        };
+        }
+    }
+}
+
+impl SocMap for EmMap<'_> {
+    fn soc_dot_per_s(&self, gear: u32, v_mps: f64, f_em_n: f64, soc: f64) -> f64 {
+        let soc = self.snap_soc(soc);
         self.q
             .map
             .interp(self.out, &[gear as f64, v_mps, f_em_n, soc])
             .unwrap_or(f64::NAN)
+    }
+    fn soc_breakpoints(&self) -> Option<&[f64]> {
+        // Multilinear in (gear, v_w, f_w, soc): linear in soc between the axis's breakpoints.
+        Some(self.q.map.axes()[3].values())
+    }
+    fn locate_soc(&self, soc: f64) -> Option<(usize, f64)> {
+        // The same snapping and cell search as the 4-D interpolation itself.
+        self.q.map.axes()[3].locate(self.snap_soc(soc))
     }
     fn em_force_limits_n(&self, gear: u32, v_mps: f64, _soc: f64) -> Option<(f64, f64)> {
         // The limits are stored per (gear, v_w); soc-dependent holes are the map's own NaN.

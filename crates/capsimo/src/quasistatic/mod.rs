@@ -24,9 +24,13 @@
 //!   the next speed breakpoint that has it (clutch slipping, see [`IceMap`]).
 
 mod maps;
+mod soc_table;
 mod trace;
 
 pub use maps::{EmMap, IceMap, LAUNCH_SPEED_MPS};
+#[cfg(test)]
+pub(crate) use soc_table::tests as soc_table_tests;
+pub use soc_table::SocGridRates;
 pub use trace::{trapz, Trace, TRACE_COLUMNS};
 
 use crate::{Error, Result};
@@ -56,6 +60,37 @@ pub trait SocMap: Send + Sync {
     fn soc_dot_per_s(&self, gear: u32, v_mps: f64, f_em_n: f64, soc: f64) -> f64;
     /// [F_EM,min, F_EM,max] [N] at (γ, v, soc), or None where the EM cannot act.
     fn em_force_limits_n(&self, gear: u32, v_mps: f64, soc: f64) -> Option<(f64, f64)>;
+    /// The soc breakpoints b (ascending) between which d soc/dt is linear in
+    /// soc at every fixed (γ, v, F_EM) — true of a multilinear map, whose soc
+    /// axis they are. None (the default) when that is not known; then every
+    /// soc is evaluated on its own. With Some, [`SocMap::locate_soc`] must
+    /// describe [`SocMap::soc_dot_per_s`] exactly (up to rounding).
+    fn soc_breakpoints(&self) -> Option<&[f64]> {
+        None
+    }
+    /// Where `soc` lies among [`SocMap::soc_breakpoints`]: `(i, t)` with
+    /// f(soc) = (1 − t)·f(b_i) + t·f(b_{i+1}), 0 ≤ t < 1, where t = 0 means
+    /// f(b_i) alone (b_{i+1} is not read, so a NaN there does not matter);
+    /// None where f_EM has no value at this soc. The default searches the
+    /// breakpoints with no tolerance.
+    fn locate_soc(&self, soc: f64) -> Option<(usize, f64)> {
+        self.soc_breakpoints().and_then(|b| locate_in(b, soc))
+    }
+}
+
+/// `(i, t)` with x = (1 − t)·b_i + t·b_{i+1}, 0 ≤ t < 1 (t = 0 exactly on a
+/// breakpoint), for ascending `b`; None outside [b_0, b_last] or for NaN.
+pub fn locate_in(b: &[f64], x: f64) -> Option<(usize, f64)> {
+    let n = b.len();
+    if n == 0 || x.is_nan() || x < b[0] || x > b[n - 1] {
+        return None;
+    }
+    let i = b.partition_point(|&v| v <= x) - 1;
+    if i == n - 1 || b[i] == x {
+        return Some((i, 0.0));
+    }
+    let t = (x - b[i]) / (b[i + 1] - b[i]);
+    Some(if t >= 1.0 { (i + 1, 0.0) } else { (i, t) })
 }
 
 /// One stage of the time grid T: the trace averaged over [t_s, t_s + dt_s].
@@ -220,14 +255,25 @@ pub fn fuel_flow_kg_s(fuel: &dyn FuelMap, stage: &Stage, f_ice_n: f64) -> f64 {
 /// d soc/dt [1/s] at a split and soc, with the idle and standstill rules of the
 /// module docs; NaN when the point is outside f_EM.
 pub fn soc_rate_per_s(em: &dyn SocMap, stage: &Stage, f_em_n: f64, soc: f64) -> f64 {
-    if stage.standstill() || stage.gear == 0 {
-        if stage.gear == 0 {
-            return 0.0;
-        }
-        let r = em.soc_dot_per_s(stage.gear, stage.v_mps, 0.0, soc);
-        return if r.is_finite() { r } else { 0.0 };
+    if stage.gear == 0 {
+        return 0.0;
     }
-    let r = em.soc_dot_per_s(stage.gear, stage.v_mps, f_em_n, soc);
+    let f = effective_em_force_n(stage, f_em_n);
+    idle_rule(f, em.soc_dot_per_s(stage.gear, stage.v_mps, f, soc))
+}
+
+/// The EM force f_EM is read at: none flows at standstill.
+fn effective_em_force_n(stage: &Stage, f_em_n: f64) -> f64 {
+    if stage.standstill() {
+        0.0
+    } else {
+        f_em_n
+    }
+}
+
+/// An EM at zero force where f_EM has no value is idle (d soc/dt = 0); any
+/// other point outside f_EM stays NaN.
+fn idle_rule(f_em_n: f64, r: f64) -> f64 {
     if !r.is_finite() && f_em_n == 0.0 {
         0.0
     } else {
