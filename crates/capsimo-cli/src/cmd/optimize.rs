@@ -355,7 +355,7 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
     });
     let mut extra = serde_json::Map::new();
     let mut notes = vec![
-        "Quasi-static fuel: the engine burns nothing when it delivers no force (F_ICE = 0: braking, coasting, standstill), for every configuration alike, so the improvement measures hybridisation, not stop-start.".to_string(),
+        "Quasi-static fuel: the hybrid's engine is off and burns nothing when it delivers no force (F_ICE = 0: braking, coasting, standstill), as in the paper; the conventional car cannot stop its engine, so its replay burns its own f_ICE value at every (gear, v_w, F_w) including F_w <= 0 (fuel cut-off or idling, as the map says) and the map's idle flow (F_w = 0 at v_w = 0) at standstill and in neutral, so the improvement includes what stop-start saves.".to_string(),
         "Conventional car: its own f_ICE replayed on its own dynamic trace (true v_w, F_w, gear); fuel_l_per_100km_replayed is its dynamic run itself, which idles at standstill.".to_string(),
         "Parallel HEV: fuel_l_per_100km_replayed is the dynamic model driven over the cycle with the optimal split commanded (split_command_enable, split_em_force, ice_enable); it tracks the optimal soc with a bounded EM-force correction but still ends elsewhere (dynamic engine starts, machine and battery losses), so compare it with the optimum forced to the replay's final soc (extra.replay.predicted_fuel_l_per_100km_at_replay_soc; linear in soc beyond the window).".to_string(),
     ];

@@ -109,6 +109,18 @@ impl FuelMap for IceMap<'_> {
             .find(|m| m.is_finite())
             .unwrap_or(f64::NAN)
     }
+    /// The map's own no-load point: f_ICE at F_w = 0 in the lowest gear at the
+    /// lowest speed breakpoint that has it. A generated map holds the engine
+    /// idling with the clutch open at v_w = 0 (the same flow in every gear);
+    /// a map without that point gives the slowest running point instead.
+    fn idle_fuel_kg_s(&self) -> Option<f64> {
+        let gear = self.q.map.axes()[0].values().first().copied()?;
+        self.q.map.axes()[1]
+            .values()
+            .iter()
+            .map(|&v| self.at_speed(gear as u32, v, 0.0))
+            .find(|m| m.is_finite() && *m >= 0.0)
+    }
     fn ice_force_limits_n(&self, gear: u32, v_mps: f64) -> Option<(f64, f64)> {
         self.limits.limits_at_conservative(&[gear as f64, v_mps]).or_else(|| {
             self.launch_from(v_mps)
@@ -242,5 +254,7 @@ mod tests {
         // Beyond the launch speed a hole stays a hole, and so does a force beyond the map.
         assert!(ice.fuel_kg_s(1, 0.5, 1500.0).is_nan());
         assert!(ice.fuel_kg_s(2, 2.5, 500.0).is_nan());
+        // Idle: the slowest speed with a point at F = 0 (2 m/s here: 0 and 1 m/s are holes).
+        assert_eq!(ice.idle_fuel_kg_s(), Some(1e-4 * 2.0));
     }
 }

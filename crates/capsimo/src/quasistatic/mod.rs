@@ -10,14 +10,19 @@
 //!   (F_brk = F_w − F_EM − F_ICE ≤ 0). Burning fuel to brake it away again, or
 //!   driving the EM beyond F_w into the brakes, is never better, so no other
 //!   split is searched.
-//! * F_ICE = 0 means the engine is off and burns nothing (ṁ_f = 0): the paper's
-//!   criterion lets the ICE switch on and off instantly and for free. The same
-//!   rule applies to the conventional car (overrun cut-off while braking,
-//!   engine off at standstill), so the comparison measures hybridisation, not
-//!   stop-start.
+//! * Parallel HEV: F_ICE = 0 means the engine is off and burns nothing
+//!   (ṁ_f = 0): the paper's criterion lets the ICE switch on and off
+//!   instantly and for free.
+//! * Conventional car: its engine cannot stop, so its replay burns what its
+//!   own f_ICE says everywhere — at F_w ≤ 0 the map's value at (γ, v, F_w)
+//!   (fuel cut-off ≈ 0 or idling, as the map knows; the brakes take what lies
+//!   beyond F_ICE,min), at standstill and in neutral the idle flow
+//!   ([`FuelMap::idle_fuel_kg_s`], the map's no-load point at v_w = 0). The
+//!   improvement thus includes what stop-start saves, as it does on the
+//!   real cars (see [`simulate_conventional`]).
 //! * Standstill (v_w below [`STANDSTILL_MPS`] averaged over a stage): no power
-//!   flows; ṁ_f = 0 and d soc/dt = f_EM(γ, v, 0, soc) when the map has that
-//!   point, else 0.
+//!   flows; the HEV burns nothing (the conventional car idles) and
+//!   d soc/dt = f_EM(γ, v, 0, soc) when the map has that point, else 0.
 //! * An EM at exactly zero force whose map has no value at (γ, v) is idle
 //!   (d soc/dt = 0); any other point outside a map's region is infeasible.
 //! * Launch: below [`LAUNCH_SPEED_MPS`] a point that f_ICE lacks is taken at
@@ -51,6 +56,13 @@ pub trait FuelMap: Send + Sync {
     fn fuel_kg_s(&self, gear: u32, v_mps: f64, f_ice_n: f64) -> f64;
     /// [F_ICE,min, F_ICE,max] [N] at (γ, v), or None where the engine cannot run.
     fn ice_force_limits_n(&self, gear: u32, v_mps: f64) -> Option<(f64, f64)>;
+    /// ṁ_f [kg/s] of the engine idling with no load on the wheels (standstill,
+    /// neutral), or None where the map does not tell. The default reads
+    /// f_ICE(1, 0, 0).
+    fn idle_fuel_kg_s(&self) -> Option<f64> {
+        let m = self.fuel_kg_s(1, 0.0, 0.0);
+        (m.is_finite() && m >= 0.0).then_some(m)
+    }
 }
 
 /// f_EM (eq. 6): d soc/dt of the powertrain driven by the EM alone.
@@ -612,11 +624,20 @@ pub fn simulate_parallel(
     Ok(run)
 }
 
-/// The conventional car on the same footing (f_ICE replayed on its own trace):
-/// the engine supplies all of F_w > 0, brakes take F_w ≤ 0 (engine off, no
-/// fuel). A wheel force just above F_ICE,max, within `clamp_tol` (relative),
-/// is clamped to the limit, since the trace came from the same car and the
-/// excess is grid resolution; more than that is an error naming the step.
+/// The conventional car on the same footing (f_ICE replayed on its own
+/// trace). Its engine cannot stop, so it always burns what f_ICE says:
+/// * moving in gear with F_w > 0: the engine supplies all of it. A wheel force
+///   just above F_ICE,max, within `clamp_tol` (relative), is clamped to the
+///   limit, since the trace came from the same car and the excess is grid
+///   resolution; more than that is an error naming the step;
+/// * moving in gear with F_w ≤ 0: the engine takes F_w itself where f_ICE has
+///   a value there (the map knows fuel cut-off, ≈ 0, from idling); beyond its
+///   closed-throttle force F_ICE,min it stays at F_ICE,min and the brakes take
+///   the rest; where f_ICE has nothing at this speed the engine idles
+///   declutched;
+/// * standstill or neutral: the engine idles, [`FuelMap::idle_fuel_kg_s`]
+///   (an error naming the step when the map does not tell).
+///
 /// Returns the run and the number of clamped stages.
 pub fn simulate_conventional(stages: &[Stage], fuel: &dyn FuelMap, clamp_tol: f64) -> Result<(Run, usize)> {
     let mut run = Run {
@@ -626,6 +647,17 @@ pub fn simulate_conventional(stages: &[Stage], fuel: &dyn FuelMap, clamp_tol: f6
         fuel_kg_s: Vec::with_capacity(stages.len()),
         fuel_kg: 0.0,
         distance_m: 0.0,
+    };
+    let idle = fuel.idle_fuel_kg_s();
+    let idle_at = |k: usize, s: &Stage| {
+        idle.ok_or_else(|| {
+            infeasible(
+                k,
+                s,
+                "idle fuel flow",
+                "f_ICE has no value at standstill (gear 1, v_w = 0, F_w = 0) to idle the engine with".to_string(),
+            )
+        })
     };
     let mut clamped = 0;
     for (k, s) in stages.iter().enumerate() {
@@ -639,17 +671,49 @@ pub fn simulate_conventional(stages: &[Stage], fuel: &dyn FuelMap, clamp_tol: f6
                 "traction is demanded with no gear engaged".to_string(),
             ));
         }
-        let mut m = fuel_flow_kg_s(fuel, s, sp.f_ice_n);
-        if !m.is_finite() && sp.f_ice_n > 0.0 {
-            if let Some((lo, hi)) = fuel.ice_force_limits_n(s.gear, s.v_mps) {
-                let f = sp.f_ice_n.clamp(lo.max(0.0), hi);
-                if (f - sp.f_ice_n).abs() <= clamp_tol * hi.abs().max(1.0) {
-                    m = fuel_flow_kg_s(fuel, s, f);
-                    sp.f_ice_n = f;
-                    clamped += 1;
+        let m = if s.standstill() || s.gear == 0 {
+            idle_at(k, s)?
+        } else if s.f_w_n <= 0.0 {
+            let at_f = fuel.fuel_kg_s(s.gear, s.v_mps, s.f_w_n);
+            let lo = fuel.ice_force_limits_n(s.gear, s.v_mps).map(|(lo, _)| lo);
+            match lo {
+                _ if at_f.is_finite() => {
+                    sp = Split {
+                        f_ice_n: s.f_w_n,
+                        f_em_n: 0.0,
+                        f_brk_n: 0.0,
+                    };
+                    at_f
+                }
+                Some(lo)
+                    if lo.is_finite()
+                        && lo <= 0.0
+                        && s.f_w_n < lo
+                        && fuel.fuel_kg_s(s.gear, s.v_mps, lo).is_finite() =>
+                {
+                    sp = Split {
+                        f_ice_n: lo,
+                        f_em_n: 0.0,
+                        f_brk_n: s.f_w_n - lo,
+                    };
+                    fuel.fuel_kg_s(s.gear, s.v_mps, lo)
+                }
+                _ => idle_at(k, s)?,
+            }
+        } else {
+            let mut m = fuel_flow_kg_s(fuel, s, sp.f_ice_n);
+            if !m.is_finite() {
+                if let Some((lo, hi)) = fuel.ice_force_limits_n(s.gear, s.v_mps) {
+                    let f = sp.f_ice_n.clamp(lo.max(0.0), hi);
+                    if (f - sp.f_ice_n).abs() <= clamp_tol * hi.abs().max(1.0) {
+                        m = fuel_flow_kg_s(fuel, s, f);
+                        sp.f_ice_n = f;
+                        clamped += 1;
+                    }
                 }
             }
-        }
+            m
+        };
         if !m.is_finite() {
             let lim = fuel
                 .ice_force_limits_n(s.gear, s.v_mps)
@@ -845,5 +909,84 @@ mod tests {
         assert!((r.fuel_kg - c.fuel_kg).abs() < 1e-15);
         assert_eq!(r.soc_final(), 0.5);
         assert!(r.l_per_100km() > 0.0 && c.l_per_100km().is_finite());
+    }
+
+    /// The conventional car cannot stop its engine: it idles at standstill and
+    /// in neutral and burns f_ICE at F_w ≤ 0 (here f_ICE ends at F = 0, so the
+    /// engine holds F_ICE,min = 0 and the brakes take the rest); the HEV's
+    /// engine is off there and burns nothing.
+    #[test]
+    fn conventional_idles_where_the_hybrid_is_off() {
+        let idle = 2e-4;
+        let fuel = QuadraticFuel {
+            a_kg_per_j: 7e-8,
+            b_kg_s_per_w2: 0.0,
+            f_max_n: 1000.0,
+            idle_kg_s: idle,
+        };
+        let em = LosslessBattery {
+            energy_j: 1e6,
+            f_max_n: 400.0,
+        };
+        let st = |v_mps: f64, f_w_n: f64, gear: u32| Stage {
+            t_s: 0.0,
+            dt_s: 1.0,
+            v_mps,
+            f_w_n,
+            gear,
+        };
+        let st = [
+            st(0.0, 0.0, 1),
+            st(10.0, -300.0, 2),
+            st(8.0, 0.0, 0),
+            st(10.0, 500.0, 1),
+        ];
+        let (c, _) = simulate_conventional(&st, &fuel, 0.0).unwrap();
+        assert_eq!(c.fuel_kg_s[..3], [idle, idle, idle]);
+        assert_eq!(c.fuel_kg_s[3], idle + 7e-8 * 5000.0);
+        assert_eq!(c.split[1].f_ice_n, 0.0);
+        assert_eq!(c.split[1].f_brk_n, -300.0);
+        let r = simulate_parallel(&st, &fuel, &em, 0.5, &[0.0; 4]).unwrap();
+        assert_eq!(r.fuel_kg_s[..3], [0.0, 0.0, 0.0]);
+        assert!((c.fuel_kg - r.fuel_kg - 3.0 * idle).abs() < 1e-15);
+    }
+
+    /// Where f_ICE is defined at negative force the engine takes F_w itself
+    /// (its own drag, fuel cut-off or idle as the map says), down to F_ICE,min.
+    #[test]
+    fn conventional_engine_brakes_down_to_its_closed_throttle_force() {
+        struct Drag;
+        impl FuelMap for Drag {
+            fn fuel_kg_s(&self, gear: u32, _v: f64, f: f64) -> f64 {
+                if gear == 0 || !(-400.0..=1000.0).contains(&f) {
+                    f64::NAN
+                } else if f < -100.0 {
+                    0.0
+                } else {
+                    1e-4 + 1e-7 * f
+                }
+            }
+            fn ice_force_limits_n(&self, gear: u32, _v: f64) -> Option<(f64, f64)> {
+                (gear > 0).then_some((-400.0, 1000.0))
+            }
+        }
+        let st = |f_w_n: f64| Stage {
+            t_s: 0.0,
+            dt_s: 1.0,
+            v_mps: 10.0,
+            f_w_n,
+            gear: 3,
+        };
+        let (c, _) = simulate_conventional(&[st(-50.0), st(-200.0), st(-900.0), st(0.0)], &Drag, 0.0).unwrap();
+        let want = [1e-4 - 5e-6, 0.0, 0.0, 1e-4];
+        assert!(
+            c.fuel_kg_s.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-18),
+            "{:?}",
+            c.fuel_kg_s
+        );
+        assert_eq!(c.split[0].f_ice_n, -50.0);
+        assert_eq!((c.split[2].f_ice_n, c.split[2].f_brk_n), (-400.0, -500.0));
+        // Idle at standstill is the map's F = 0 point at v = 0 in gear 1.
+        assert_eq!(Drag.idle_fuel_kg_s(), Some(1e-4));
     }
 }
