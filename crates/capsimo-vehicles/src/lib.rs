@@ -52,6 +52,29 @@ impl From<Error> for capsimo::Error {
     }
 }
 
+/// Energy accumulators [J] through which energy enters the built-in vehicles since reset:
+/// fuel chemical energy and battery chemical energy (∫ OCV·I dt).
+pub const ENERGY_IN_SIGNALS: [&str; 2] = ["energy_fuel", "energy_battery"];
+
+/// Energy accumulators [J] where it goes: every loss, the road-load and external-load work, the
+/// accessories, and the change of kinetic energy (rotating inertias included). The balance
+/// Σ in − Σ out closes to round-off; signals a model lacks count as 0.
+pub const ENERGY_OUT_SIGNALS: [&str; 13] = [
+    "loss_engine",
+    "loss_machine",
+    "loss_battery",
+    "loss_gearbox",
+    "loss_clutch",
+    "loss_brake",
+    "work_aero",
+    "work_rolling",
+    "work_grade",
+    "work_load",
+    "energy_aux",
+    "loss_starter",
+    "kinetic_energy",
+];
+
 const ENGINE_MAP: &str = include_str!("../data/engine_SI95_saturn19_fuel_map.csv");
 const ENGINE_LIM: &str = include_str!("../data/engine_SI95_saturn19_torque_limits.csv");
 const GEARBOX: &str = include_str!("../data/gearbox_5spd_saturn_eff_map.csv");

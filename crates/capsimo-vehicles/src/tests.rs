@@ -33,25 +33,8 @@ fn cruise(name: &str, v: f64, t: f64) -> Box<dyn DynamicModel> {
 
 fn balance_rel(m: &dyn DynamicModel) -> f64 {
     let g = |n: &str| m.signal_index(n).map(|i| m.get(i).unwrap()).unwrap_or(0.0);
-    let e_in = g("energy_fuel") + g("energy_battery");
-    let out: f64 = [
-        "loss_engine",
-        "loss_machine",
-        "loss_battery",
-        "loss_gearbox",
-        "loss_clutch",
-        "loss_brake",
-        "work_aero",
-        "work_rolling",
-        "work_grade",
-        "work_load",
-        "energy_aux",
-        "loss_starter",
-        "kinetic_energy",
-    ]
-    .iter()
-    .map(|n| g(n))
-    .sum();
+    let e_in: f64 = ENERGY_IN_SIGNALS.iter().map(|n| g(n)).sum();
+    let out: f64 = ENERGY_OUT_SIGNALS.iter().map(|n| g(n)).sum();
     (e_in - out) / e_in
 }
 

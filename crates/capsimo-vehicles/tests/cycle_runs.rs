@@ -66,25 +66,8 @@ fn conventional_nedc_fuel_is_plausible() {
 /// Energy in (fuel + battery chemical) and out (losses, road work, aux, ΔKE) from the model's accumulators.
 pub fn energy_balance(m: &dyn capsimo::model::DynamicModel) -> (f64, f64) {
     let g = |n: &str| m.signal_index(n).map(|i| m.get(i).unwrap()).unwrap_or(0.0);
-    let e_in = g("energy_fuel") + g("energy_battery");
-    let out: f64 = [
-        "loss_engine",
-        "loss_machine",
-        "loss_battery",
-        "loss_gearbox",
-        "loss_clutch",
-        "loss_brake",
-        "work_aero",
-        "work_rolling",
-        "work_grade",
-        "work_load",
-        "energy_aux",
-        "loss_starter",
-        "kinetic_energy",
-    ]
-    .iter()
-    .map(|n| g(n))
-    .sum();
+    let e_in: f64 = capsimo_vehicles::ENERGY_IN_SIGNALS.iter().map(|n| g(n)).sum();
+    let out: f64 = capsimo_vehicles::ENERGY_OUT_SIGNALS.iter().map(|n| g(n)).sum();
     (e_in, out)
 }
 

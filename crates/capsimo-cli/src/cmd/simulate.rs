@@ -7,6 +7,7 @@ use capsimo::model::{BoundModel, DynamicModel, InterfaceSpec};
 use capsimo::sim::{run_cycle, CycleRunOptions};
 use capsimo_vehicles::params::SolverKind;
 use capsimo_vehicles::VehicleParams;
+use capsimo_vehicles::{ENERGY_IN_SIGNALS, ENERGY_OUT_SIGNALS as OUT_TERMS};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -119,22 +120,6 @@ const TRACE: [(&str, &str, f64); 14] = [
     ("fuel_mass", "fuel_mass_kg", 1.0),
 ];
 
-const OUT_TERMS: [&str; 13] = [
-    "loss_engine",
-    "loss_machine",
-    "loss_battery",
-    "loss_gearbox",
-    "loss_clutch",
-    "loss_brake",
-    "work_aero",
-    "work_rolling",
-    "work_grade",
-    "work_load",
-    "energy_aux",
-    "loss_starter",
-    "kinetic_energy",
-];
-
 pub fn run(args: Args) -> Result<()> {
     let loaded = load_model(&args.model, args.vehicle.as_deref(), args.solver.as_deref(), args.step)?;
     let cycle = DriveCycle::resolve(&args.cycle)?;
@@ -242,8 +227,8 @@ pub fn run(args: Args) -> Result<()> {
     let max_err_free = (0..err.len())
         .filter(|&i| !limited[i])
         .fold(0.0f64, |a, i| a.max(err[i].abs()));
-    let e_fuel = sig("energy_fuel");
-    let e_batt = sig("energy_battery").unwrap_or(0.0);
+    let e_fuel = sig(ENERGY_IN_SIGNALS[0]);
+    let e_batt = sig(ENERGY_IN_SIGNALS[1]).unwrap_or(0.0);
     let balance = e_fuel.map(|ef| {
         let e_in = ef + e_batt;
         let e_out: f64 = OUT_TERMS.iter().filter_map(|n| sig(n)).sum();
@@ -277,7 +262,7 @@ pub fn run(args: Args) -> Result<()> {
         s.insert("energy_in_j".into(), json!(e_in));
         s.insert("energy_out_j".into(), json!(e_out));
         let mut terms = serde_json::Map::new();
-        for n in ["energy_fuel", "energy_battery"].iter().chain(OUT_TERMS.iter()) {
+        for n in ENERGY_IN_SIGNALS.iter().chain(OUT_TERMS.iter()) {
             if let Some(v) = sig(n) {
                 terms.insert(format!("{n}_j"), json!(v));
             }
