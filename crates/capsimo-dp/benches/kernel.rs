@@ -6,6 +6,7 @@ use capsimo_dp::{
     StageTables, StateGrid, Terminal,
 };
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use rayon::prelude::*;
 
 const NX: usize = 401;
 const NU: usize = 201;
@@ -86,12 +87,13 @@ impl Problem1d for Hev {
         let (cost, dx) = t.tables_mut();
         cost.copy_from_slice(&self.fuel[k]);
         let a = &self.a[k];
-        for (i, row) in dx.chunks_exact_mut(NU).enumerate() {
+        // rows are independent: fill them on all workers, as a real problem's table fill does
+        dx.par_chunks_exact_mut(NU).enumerate().for_each(|(i, row)| {
             let s = Self::volt(grid.value(i));
             for (d, av) in row.iter_mut().zip(a) {
                 *d = av * s;
             }
-        }
+        });
         Ok(())
     }
     fn fill_at(&self, k: usize, x: f64, cost: &mut [f64], dx: &mut [f64]) -> Result<(), DpError> {
