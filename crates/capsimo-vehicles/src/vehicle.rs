@@ -101,6 +101,29 @@ struct Inputs {
     soc_initial: f64,
 }
 
+impl Inputs {
+    /// Every input at its start value: at rest on a flat road, no load, everything enabled,
+    /// the model's own shift schedule and split controller.
+    fn start(soc_initial: f64) -> Self {
+        Inputs {
+            speed_ref: 0.0,
+            slope: 0.0,
+            sin_a: 0.0,
+            cos_a: 1.0,
+            f_load: 0.0,
+            gear_req: 0.0,
+            ice_en: true,
+            em_en: true,
+            brk_en: true,
+            soc_dist: 0.0,
+            fuel_add: 0.0,
+            split_en: false,
+            split_f: 0.0,
+            soc_initial,
+        }
+    }
+}
+
 /// Everything the derivative computes on the way, for outputs and events.
 #[derive(Debug, Clone, Copy, Default)]
 struct Out {
@@ -338,22 +361,7 @@ impl Vehicle {
                 t_engine_change: -1e9,
                 last_slip: 0.0,
             },
-            inp: Inputs {
-                speed_ref: 0.0,
-                slope: 0.0,
-                sin_a: 0.0,
-                cos_a: 1.0,
-                f_load: 0.0,
-                gear_req: 0.0,
-                ice_en: true,
-                em_en: true,
-                brk_en: true,
-                soc_dist: 0.0,
-                fuel_add: 0.0,
-                split_en: false,
-                split_f: 0.0,
-                soc_initial: soc0,
-            },
+            inp: Inputs::start(soc0),
             a_ff: 0.0,
             v_ref_prev: 0.0,
             h: p.solver.step_s,
@@ -442,22 +450,7 @@ impl Vehicle {
         let st = &mut self.st;
         st.t = 0.0;
         st.x = [0.0; NX];
-        st.inp = Inputs {
-            speed_ref: 0.0,
-            slope: 0.0,
-            sin_a: 0.0,
-            cos_a: 1.0,
-            f_load: 0.0,
-            gear_req: 0.0,
-            ice_en: true,
-            em_en: true,
-            brk_en: true,
-            soc_dist: 0.0,
-            fuel_add: 0.0,
-            split_en: false,
-            split_f: 0.0,
-            soc_initial: soc0,
-        };
+        st.inp = Inputs::start(soc0);
         st.x[SOC] = soc0;
         let hev = self.el.is_some();
         // hot start: the conventional engine idles; the HEV starts with the engine off

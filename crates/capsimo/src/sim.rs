@@ -137,7 +137,6 @@ pub fn run_cycle(model: &mut BoundModel, cycle: &DriveCycle, opts: &CycleRunOpti
     }
     let n = (t_end / dt - 1e-9).ceil().max(0.0) as usize;
     let has_slope = model.has(Role::SlopeRef) && !opts.overrides.iter().any(|(r, _)| *r == Role::SlopeRef);
-    let has_gear = model.has(Role::Gear);
     let has_soc = model.has(Role::Soc);
     let has_soc_dot = model.has(Role::SocDot);
     let mut run = CycleRun {
@@ -150,27 +149,8 @@ pub fn run_cycle(model: &mut BoundModel, cycle: &DriveCycle, opts: &CycleRunOpti
             .collect(),
         ..CycleRun::default()
     };
-    let record = |model: &BoundModel, run: &mut CycleRun, t: f64, vr: f64| -> Result<()> {
-        run.time_s.push(t);
-        run.v_ref_mps.push(vr);
-        run.v_w_mps.push(model.get(Role::WheelSpeed)?);
-        run.f_w_n.push(model.get(Role::WheelForce)?);
-        run.gear.push(if has_gear { model.get(Role::Gear)? } else { f64::NAN });
-        run.fuel_flow_kg_s.push(model.get(Role::FuelFlow)?);
-        if let Some(s) = run.soc.as_mut() {
-            s.push(model.get(Role::Soc)?);
-        }
-        if let Some(s) = run.soc_dot.as_mut() {
-            s.push(model.get(Role::SocDot)?);
-        }
-        for (k, &i) in extra_idx.iter().enumerate() {
-            let v = model.model().get(i).map_err(|e| Error::Model {
-                model: model.name().to_string(),
-                message: format!("get {}: {}", opts.extra_signals[k], e.0),
-            })?;
-            run.extra[k].1.push(v);
-        }
-        Ok(())
+    let record = |model: &BoundModel, run: &mut CycleRun, t: f64, vr: f64| {
+        record_sample(model, run, t, vr, &extra_idx, &opts.extra_signals)
     };
     let v0 = cycle.speed_at(t0);
     model.set(Role::SpeedRef, v0)?;
@@ -192,6 +172,42 @@ pub fn run_cycle(model: &mut BoundModel, cycle: &DriveCycle, opts: &CycleRunOpti
     }
     run.wall_s = start.elapsed().as_secs_f64();
     Ok(run)
+}
+
+/// Append one sample to `run`: time, reference, the standard role signals (soc and
+/// d soc/dt where `run` records them) and the extra signals at model indices `extra_idx`.
+pub(crate) fn record_sample(
+    model: &BoundModel,
+    run: &mut CycleRun,
+    t: f64,
+    vr: f64,
+    extra_idx: &[usize],
+    extra_names: &[String],
+) -> Result<()> {
+    run.time_s.push(t);
+    run.v_ref_mps.push(vr);
+    run.v_w_mps.push(model.get(Role::WheelSpeed)?);
+    run.f_w_n.push(model.get(Role::WheelForce)?);
+    run.gear.push(if model.has(Role::Gear) {
+        model.get(Role::Gear)?
+    } else {
+        f64::NAN
+    });
+    run.fuel_flow_kg_s.push(model.get(Role::FuelFlow)?);
+    if let Some(s) = run.soc.as_mut() {
+        s.push(model.get(Role::Soc)?);
+    }
+    if let Some(s) = run.soc_dot.as_mut() {
+        s.push(model.get(Role::SocDot)?);
+    }
+    for (k, &i) in extra_idx.iter().enumerate() {
+        let v = model.model().get(i).map_err(|e| Error::Model {
+            model: model.name().to_string(),
+            message: format!("get {}: {}", extra_names[k], e.0),
+        })?;
+        run.extra[k].1.push(v);
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -129,23 +129,13 @@ pub fn replay_split(
     let t_end = cycle.time_s[cycle.time_s.len() - 1] - t0;
     let n = (t_end / dt - 1e-9).ceil().max(0.0) as usize;
     let has_slope = model.has(Role::SlopeRef);
-    let has_gear = model.has(Role::Gear);
     let has_soc = model.has(Role::Soc);
     let mut run = CycleRun {
         soc: has_soc.then(|| Vec::with_capacity(n + 1)),
         ..CycleRun::default()
     };
-    let record = |model: &BoundModel, run: &mut CycleRun, t: f64, vr: f64| -> Result<()> {
-        run.time_s.push(t);
-        run.v_ref_mps.push(vr);
-        run.v_w_mps.push(model.get(Role::WheelSpeed)?);
-        run.f_w_n.push(model.get(Role::WheelForce)?);
-        run.gear.push(if has_gear { model.get(Role::Gear)? } else { f64::NAN });
-        run.fuel_flow_kg_s.push(model.get(Role::FuelFlow)?);
-        if let Some(s) = run.soc.as_mut() {
-            s.push(model.get(Role::Soc)?);
-        }
-        Ok(())
+    let record = |model: &BoundModel, run: &mut CycleRun, t: f64, vr: f64| {
+        crate::sim::record_sample(model, run, t, vr, &[], &[])
     };
     let stage_at = |t: f64| -> usize {
         let k = stages.partition_point(|s| s.t_s <= t + 1e-9);
