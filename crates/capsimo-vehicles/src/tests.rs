@@ -380,3 +380,108 @@ fn small_overrun_loads_settle_engine_alone() {
     );
     assert!(f_hi - f_lo < 1e-3 * f_hi, "fuel flow not steady: {f_lo}..{f_hi} kg/s");
 }
+
+/// NEDC at 0.1 s steps through the boundary; per sample: (gear, clutch state, fuel [kg/s], accel pedal, v [m/s]).
+fn nedc_trace(name: &str) -> Vec<(f64, f64, f64, f64, f64)> {
+    let cycle = capsimo::cycle::DriveCycle::builtin("nedc").unwrap();
+    let mut m = builtin(name, None).unwrap();
+    let n = (cycle.duration_s() / 0.1) as usize;
+    (1..=n)
+        .map(|k| {
+            set(m.as_mut(), "speed_ref", cycle.speed_at(k as f64 * 0.1));
+            m.step(0.1).unwrap();
+            let g = |s: &str| get(m.as_ref(), s);
+            (
+                g("gear"),
+                g("clutch_state"),
+                g("fuel_flow"),
+                g("accel_pedal"),
+                g("wheel_speed"),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn nedc_gear_use_follows_r83_practice() {
+    let tr = nedc_trace("conventional");
+    let mut shifts = Vec::new(); // (sample, from, to)
+    for k in 1..tr.len() {
+        if tr[k].0 != tr[k - 1].0 {
+            shifts.push((k, tr[k - 1].0, tr[k].0));
+        }
+    }
+    // Into first only at a crawl with the clutch already open (car about to stop or launching),
+    // never as a braking downshift from second at speed.
+    for &(k, from, to) in &shifts {
+        if from == 2.0 && to == 1.0 {
+            assert!(
+                tr[k].4 < 1.5 && tr[k - 1].1 == 0.0,
+                "2->1 at {} s, v = {} m/s",
+                k as f64 * 0.1,
+                tr[k].4
+            );
+        }
+    }
+    // No hunting: an upshift is not undone within 5 s while the driver is still on the pedal.
+    for w in shifts.windows(2) {
+        let ((k0, f0, t0), (k1, f1, t1)) = (w[0], w[1]);
+        let hunted = t0 > f0 && t1 < f1 && t1 == f0 && (k1 - k0) < 50 && tr[k1 - 1].3 > 0.0;
+        assert!(
+            !hunted,
+            "{f0}->{t0} at {} s undone at {} s",
+            k0 as f64 * 0.1,
+            k1 as f64 * 0.1
+        );
+    }
+    // R83 prescribes 4 + 4·... shifts; a sane schedule stays well under one shift per 20 s
+    assert!(shifts.len() < 60, "{} shifts on NEDC", shifts.len());
+}
+
+#[test]
+fn overrun_downshifts_do_not_blip_the_throttle() {
+    for name in ["conventional", "parallel"] {
+        let tr = nedc_trace(name);
+        let idle_fuel_kg_s = 0.25e-3; // the bundled map's idle is ≈ 0.19 g/s at 800 rpm
+        let mut checked = 0;
+        for k in 1..tr.len() {
+            // a downshift with the pedal released: the clutch slips until the engine is pulled up
+            if tr[k].0 < tr[k - 1].0 && tr[k - 1].3 == 0.0 && tr[k].4 > 3.0 {
+                let mut j = k;
+                while j < tr.len() && tr[j].1 == 1.0 {
+                    assert!(
+                        tr[j].2 <= idle_fuel_kg_s,
+                        "{name}: {} g/s at {} s",
+                        tr[j].2 * 1e3,
+                        j as f64 * 0.1
+                    );
+                    j += 1;
+                }
+                checked += 1;
+            }
+        }
+        if name == "conventional" {
+            assert!(checked >= 4, "{name}: only {checked} overrun downshifts on NEDC");
+        }
+    }
+}
+
+#[test]
+fn creeping_in_first_is_steady() {
+    // 1 m/s in first is below idle at the gearbox input: the clutch slips and transmits the
+    // demand; no braking against it, no chatter between slip and open.
+    let mut m = builtin("conventional", None).unwrap();
+    set(m.as_mut(), "gear_request", 1.0);
+    set(m.as_mut(), "speed_ref", 1.0);
+    run_for(m.as_mut(), 20.0);
+    let mut f = Vec::new();
+    for _ in 0..100 {
+        m.step(0.1).unwrap();
+        assert_eq!(get(m.as_ref(), "clutch_state"), 1.0);
+        assert_eq!(get(m.as_ref(), "brake_force"), 0.0);
+        f.push(get(m.as_ref(), "wheel_force"));
+    }
+    let (lo, hi) = f.iter().fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+    assert!(hi - lo < 1.0, "F_w between {lo} and {hi} N");
+    assert!((get(m.as_ref(), "wheel_speed") - 1.0).abs() < 0.01);
+}

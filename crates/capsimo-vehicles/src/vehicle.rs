@@ -26,7 +26,7 @@ const SLIP_FULL: f64 = 30.0;
 /// Engine speed controller gain [N·m/(rad/s)] (idle, launch, synchronisation).
 const K_GOV: f64 = 1.0;
 /// Model version: part of the identity fingerprint.
-pub const MODEL_VERSION: &str = "capsimo-vehicles/2";
+pub const MODEL_VERSION: &str = "capsimo-vehicles/3";
 
 // Continuous state layout.
 const V: usize = 0; // vehicle speed [m/s]
@@ -281,6 +281,8 @@ pub struct Vehicle {
     f_hold: f64,
     inv_lag: f64,
     inv_je: f64,
+    /// Rated engine power, max of T_max(ω)·ω [W]: the scale of the shift schedule's pedal.
+    p_rated_w: f64,
     st: St,
 }
 
@@ -406,6 +408,12 @@ impl Vehicle {
         let inv_r = 1.0 / r;
         let inv_lag = 1.0 / e.torque_lag_s;
         let inv_je = 1.0 / e.inertia_kg_m2;
+        let p_rated_w = (0..=400)
+            .map(|i| {
+                let w = eng.speed_min_rad_s + (eng.speed_max_rad_s - eng.speed_min_rad_s) * f64::from(i) / 400.0;
+                eng.max_torque_nm.eval(w) * w
+            })
+            .fold(1.0, f64::max);
         let eng_lim = eng
             .max_torque_nm
             .same_grid(&t_ct)
@@ -434,6 +442,7 @@ impl Vehicle {
             f_hold,
             inv_lag,
             inv_je,
+            p_rated_w,
             st,
         };
         v.do_reset();
@@ -653,7 +662,16 @@ impl Vehicle {
                 } else {
                     fclamp(t_in_req, 0.0, p.driveline.clutch_max_torque_nm)
                 };
-                t_cl = tcl_cmd * fclamp(slip * (1.0 / SLIP_FULL), -1.0, 1.0) + p.driveline.clutch_slip_gain_nm_s * slip;
+                // The drag term closes a shift's speed gap even at zero demand. Below idle (launch,
+                // creeping) the driver lets the clutch transmit the demand only: the drag then
+                // pushed harder than the road load at walking pace, the driver braked against
+                // his own clutch and the car chattered between slip and open at 1 m/s.
+                let drag = if w_in >= self.w_idle {
+                    p.driveline.clutch_slip_gain_nm_s * slip
+                } else {
+                    0.0
+                };
+                t_cl = tcl_cmd * fclamp(slip * (1.0 / SLIP_FULL), -1.0, 1.0) + drag;
                 t_cl = fclamp(
                     t_cl,
                     -p.driveline.clutch_max_torque_nm,
@@ -664,6 +682,17 @@ impl Vehicle {
                 let w_tgt = w_in.max(w_launch.min(self.w_idle.max(w_in) + 400.0));
                 let w_tgt = if w_in >= self.w_idle { w_in } else { w_tgt };
                 te_cmd = t_cl + t_aux + K_GOV * (w_tgt - we);
+                if t_in_req <= 0.0 && slip < 0.0 && w_in >= self.w_idle {
+                    // A downshift on the overrun: no throttle blip; the throttle stays closed and
+                    // the clutch, let in, pulls the engine up to the input speed (time constant
+                    // J_e/K_GOV). The driveline brakes a little harder meanwhile, as in a car.
+                    te_cmd = t_ct;
+                    t_cl = fclamp(
+                        te - t_aux + K_GOV * slip,
+                        -p.driveline.clutch_max_torque_nm,
+                        p.driveline.clutch_max_torque_nm,
+                    );
+                }
                 if hev_em {
                     tm = if own { t_in_req - t_cl } else { inp.split_f * r / ig };
                 }
@@ -904,13 +933,28 @@ impl Vehicle {
             if v < 1.0 {
                 target = 1;
             } else {
-                let pedal = o.accel;
+                // The schedule's pedal is the driver's power demand over rated power, the same in
+                // every gear. (The torque pedal rises after an upshift by the ratio step and then
+                // called for the downshift back: the gearbox hunted 2-3-2-3 on NEDC accelerations.)
+                let pedal = fclamp(o.f_dem * v / self.p_rated_w, 0.0, 1.0);
                 let up = (up_rpm[0] + pedal * (up_rpm[1] - up_rpm[0])) * RPM;
                 let down = (down_rpm[0] + pedal * (down_rpm[1] - down_rpm[0])) * RPM;
                 let w = v * self.k(d.gear);
-                if w > up && d.gear < n {
+                // Coasting or braking, the driver does not go down into first: as R83 has it
+                // for the NEDC, the car slows in second and the clutch opens near 10 km/h.
+                let coasting_into_first = d.gear == 2 && o.f_dem <= 0.0;
+                // kick-down: the demand is beyond full load in this gear
+                let kick = o.accel >= 0.99;
+                // and only into a gear whose full load still covers the demand (else the car
+                // would be power-limited in it and kick down again)
+                let next_covers = d.gear < n && {
+                    let gk = &self.gears[d.gear];
+                    let w_next = v * gk.k;
+                    0.75 * self.eng.max_torque_nm.eval(w_next) * gk.ig * self.inv_r > o.f_dem
+                };
+                if w > up && next_covers && !kick {
                     target = d.gear + 1;
-                } else if w < down && d.gear > 1 && d.clutch != Clutch::Slip {
+                } else if (w < down || kick) && d.gear > 1 && d.clutch != Clutch::Slip && !coasting_into_first {
                     // not while a shift is still synchronising (the pedal reads high then), and
                     // never into a gear that would call for an upshift at once
                     let w_lo = v * self.k(d.gear - 1);
