@@ -69,7 +69,9 @@ fn maps_match_the_analytic_steady_state_and_limits() {
         for pt in grid.points() {
             let got = m.map.get_at(pt.index, 0).unwrap();
             grid.coords(pt.index, &mut x);
-            let (g, v, f) = (x[0] as u32, x[1], x[2]);
+            let (g, v_grid, f) = (x[0] as u32, x[1], x[2]);
+            // the 0 m/s column is the launch limit, simulated at a creep speed
+            let v = capsimo::simplify::chain::speed_reference(v_grid, s.speed_step_mps);
             let ice_max = p.ice_force_max(g, v);
             let em_max = p.em_force_max(g, v);
             if got.is_nan() {
@@ -79,12 +81,12 @@ fn maps_match_the_analytic_steady_state_and_limits() {
                 // Pruned: only points the vehicle cannot hold (a step of slack at the analytic limit).
                 if kind == "f_ice" {
                     assert!(
-                        f > ice_max - s.force_step_n || v == 0.0,
+                        f > ice_max - s.force_step_n || v_grid == 0.0,
                         "{kind} {x:?} pruned inside the region"
                     );
                 } else {
                     assert!(
-                        f.abs() > em_max - s.force_step_n || v == 0.0,
+                        f.abs() > em_max - s.force_step_n || v_grid == 0.0,
                         "{kind} {x:?} pruned inside"
                     );
                 }

@@ -42,6 +42,22 @@ const UNSETTLED_SPAN_TO_STOP_FRACTION: f64 = 0.25;
 const UNSETTLED_RUN_CAP_DIVISOR: usize = 4;
 /// Consecutive unreachable speeds (after a reachable one) that end a chain.
 const UNREACHABLE_SPEEDS_TO_STOP: usize = 2;
+/// The 0 m/s column is simulated at this fraction of the speed step (within the
+/// speed acceptance band of [`SPEED_ACCEPT_FRACTION`]). At a standstill a wheel
+/// force does no work and the model's driver holds the car on its brakes, so the
+/// value there would be idling whatever F_w; the quasi-static model needs the
+/// limit v → 0+ instead, a launch (slipping clutch, machine at stall), which is
+/// what the cycle passes through when it leaves 0 m/s.
+pub const ZERO_SPEED_CREEP_FRACTION: f64 = 0.1;
+
+/// The speed reference used for grid speed `v_grid_mps` (see [`ZERO_SPEED_CREEP_FRACTION`]).
+pub fn speed_reference(v_grid_mps: f64, speed_step_mps: f64) -> f64 {
+    if v_grid_mps == 0.0 {
+        ZERO_SPEED_CREEP_FRACTION * speed_step_mps
+    } else {
+        v_grid_mps
+    }
+}
 
 /// How long each point is simulated.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -202,7 +218,7 @@ impl<'a> ChainRunner<'a> {
         let mut reached_any = false;
         let mut unreachable_run = 0;
         for vi in 0..grid.speed_count {
-            let v_ref = grid.speed(vi);
+            let v_ref = speed_reference(grid.speed(vi), grid.speed_step_mps);
             let column_known_outside = prior.is_some_and(|p| {
                 (0..grid.force_count())
                     .all(|fi| p[grid.index(chain.gear_index, vi, fi, chain.soc_index)] == Prior::Outside)
@@ -266,7 +282,7 @@ impl<'a> ChainRunner<'a> {
         out: &mut ChainResult,
     ) -> Result<Option<usize>> {
         let grid = self.grid;
-        let v_ref = grid.speed(vi);
+        let v_ref = speed_reference(grid.speed(vi), grid.speed_step_mps);
         let land_tol = FORCE_LAND_FRACTION * grid.force_step_n;
         let mut road_est = f_road;
         let mut last = None;
