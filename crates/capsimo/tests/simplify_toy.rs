@@ -192,13 +192,17 @@ fn a_low_fit_halves_the_grid_and_simulates_only_new_points() {
             r1.simulated_points
                 <= r1.operational_points - r0.operational_points + r1.region_tests + r1.unsettled_points
         );
-        assert!(
-            r1.simulated_points < r1.operational_points,
-            "{:?}: {} simulated of {}",
-            r.map,
-            r1.simulated_points,
-            r1.operational_points
-        );
+        // f_ICE: only the new speeds and forces are simulated, far fewer than all points.
+        // (f_EM also gains soc levels, whose chains are simulated whole.)
+        if r.map == capsimo::simplify::MapKind::Ice {
+            assert!(
+                r1.simulated_points < r1.operational_points,
+                "{:?}: {} simulated of {}",
+                r.map,
+                r1.simulated_points,
+                r1.operational_points
+            );
+        }
         assert!(
             r1.fit_percent.unwrap() > r0.fit_percent.unwrap(),
             "{:?}: {:?} -> {:?}",
@@ -208,6 +212,10 @@ fn a_low_fit_halves_the_grid_and_simulates_only_new_points() {
         );
         assert_eq!(r.refinement_rounds, 1);
     }
+    // The soc levels were halved too: 0.4, 0.45, 0.5, 0.55, 0.6.
+    let soc_axis = out.maps.get("f_em").unwrap().map.grid().axes()[3].values().to_vec();
+    assert_eq!(soc_axis.len(), 5, "{soc_axis:?}");
+    assert!((soc_axis[1] - 0.45).abs() < 1e-12 && soc_axis[2] == 0.5, "{soc_axis:?}");
     // Every old value is kept bit for bit in the refined map.
     let coarse = run(&settings(2, Vec::new()), None);
     for kind in ["f_ice", "f_em"] {

@@ -158,7 +158,11 @@ impl<'a> ChainRunner<'a> {
         // Floors of z_max for v_w and F_w at one grid step, so that a point
         // near 0 m/s or 0 N is judged on changes relative to the grid spacing.
         let mut params = SteadyParams::from(&settings.steady);
-        params.z_floor = vec![super::steady::DEFAULT_Z_FLOOR, grid.speed_step_mps, grid.force_step_n];
+        params.z_floor = vec![
+            super::steady::DEFAULT_Z_FLOOR,
+            grid.tol_speed_step_mps,
+            grid.tol_force_step_n,
+        ];
         let detector = SteadyStateDetector::new(3, settings.comm_step_s, &params)?;
         let hold_soc = m.has(Role::Soc) && m.has(Role::SocDot) && m.has(Role::SocDisturbance);
         let steps_cap = (settings.point_time_cap_s / settings.comm_step_s).ceil().max(1.0) as usize;
@@ -218,7 +222,7 @@ impl<'a> ChainRunner<'a> {
         let mut reached_any = false;
         let mut unreachable_run = 0;
         for vi in 0..grid.speed_count {
-            let v_ref = speed_reference(grid.speed(vi), grid.speed_step_mps);
+            let v_ref = speed_reference(grid.speed(vi), grid.tol_speed_step_mps);
             let column_known_outside = prior.is_some_and(|p| {
                 (0..grid.force_count())
                     .all(|fi| p[grid.index(chain.gear_index, vi, fi, chain.soc_index)] == Prior::Outside)
@@ -229,7 +233,7 @@ impl<'a> ChainRunner<'a> {
             // The anchor: the settled zero-load point of this speed, where the road load is measured.
             let anchor = self.settle(v_ref, 0.0, false, false)?;
             let (f_road, ok) = match anchor {
-                Settle::Steady { v, f, .. } => (f, (v - v_ref).abs() <= 0.5 * grid.speed_step_mps),
+                Settle::Steady { v, f, .. } => (f, (v - v_ref).abs() <= 0.5 * grid.tol_speed_step_mps),
                 _ => (f64::NAN, false),
             };
             let ok = ok && self.m.get(Role::Gear)?.round() == f64::from(gear);
@@ -282,8 +286,8 @@ impl<'a> ChainRunner<'a> {
         out: &mut ChainResult,
     ) -> Result<Option<usize>> {
         let grid = self.grid;
-        let v_ref = speed_reference(grid.speed(vi), grid.speed_step_mps);
-        let land_tol = FORCE_LAND_FRACTION * grid.force_step_n;
+        let v_ref = speed_reference(grid.speed(vi), grid.tol_speed_step_mps);
+        let land_tol = FORCE_LAND_FRACTION * grid.tol_force_step_n;
         let mut road_est = f_road;
         let mut last = None;
         let mut unsettled_run = 0usize;
@@ -321,14 +325,15 @@ impl<'a> ChainRunner<'a> {
                     }
                     Settle::Steady { v, f, y, elapsed_s } => {
                         settle_s = f64::max(settle_s, elapsed_s);
-                        if (v - v_ref).abs() > SPEED_ACCEPT_FRACTION * grid.speed_step_mps {
+                        if (v - v_ref).abs() > SPEED_ACCEPT_FRACTION * grid.tol_speed_step_mps {
                             // Off the speed. Settled at the same wrong speed twice:
                             // the force is beyond the powertrain (outside). Different
                             // speeds each time: a detector firing in the lull of a
                             // limit cycle, so try again (unsettled if it never lands).
                             accepted = None;
-                            let same = last_miss_v
-                                .is_some_and(|p: f64| (v - p).abs() <= STEADY_OFFSET_FRACTION * grid.speed_step_mps);
+                            let same = last_miss_v.is_some_and(|p: f64| {
+                                (v - p).abs() <= STEADY_OFFSET_FRACTION * grid.tol_speed_step_mps
+                            });
                             if same {
                                 offset = true;
                                 break;
@@ -353,7 +358,7 @@ impl<'a> ChainRunner<'a> {
                 // Speed held but F_w never landed on its grid value: with v_w steady,
                 // F_w = F_road + F_load, so this is an oscillation (e.g. fuel cut
                 // toggling), not a force the vehicle cannot meet: unsettled, not outside.
-                Some((_, err)) if !unsettled && err.abs() > FORCE_ACCEPT_FRACTION * grid.force_step_n => {
+                Some((_, err)) if !unsettled && err.abs() > FORCE_ACCEPT_FRACTION * grid.tol_force_step_n => {
                     out.unsettled.push(p);
                     unsettled_run += 1;
                     if unsettled_run as f64 * grid.force_step_n >= UNSETTLED_SPAN_TO_STOP_FRACTION * max_force {
@@ -400,7 +405,7 @@ impl<'a> ChainRunner<'a> {
         };
         m.set(Role::BrakeEnable, brakes)?;
         self.detector.reset();
-        let abort_mps = 2.0 * grid.speed_step_mps;
+        let abort_mps = 2.0 * grid.tol_speed_step_mps;
         let fixed_steps = match self.stop {
             StopRule::Fixed { duration_s } => Some(((duration_s / dt).round() as usize).max(1)),
             StopRule::Detector => None,
@@ -429,7 +434,7 @@ impl<'a> ChainRunner<'a> {
                 MapKind::Em => m.get(Role::SocDot)?,
             };
             // Moving backwards (paper 3.6.1, case 1); a little slack at standstill.
-            if v < -(0.5 * grid.speed_step_mps).min(0.1) || (v_ref > 0.0 && v < 0.0) {
+            if v < -(0.5 * grid.tol_speed_step_mps).min(0.1) || (v_ref > 0.0 && v < 0.0) {
                 return Ok(Settle::Outside);
             }
             if is_point && (v - v_ref).abs() > abort_mps {

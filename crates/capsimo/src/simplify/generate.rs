@@ -22,7 +22,10 @@ use std::time::Instant;
 
 /// Bumped whenever a change to the generator changes the maps it makes, so
 /// old caches are not reused.
-const GENERATOR_VERSION: &str = "simplify-3";
+const GENERATOR_VERSION: &str = "simplify-4";
+/// A refined round may replay this much less of the cycle [fraction] than the best so
+/// far and still count: a fit over fewer samples is not comparable otherwise.
+const COVERAGE_SLACK: f64 = 0.01;
 /// A refined round must raise the fit by at least this much [%] to count as improving.
 const MIN_FIT_GAIN_PERCENT: f64 = 0.1;
 /// Highest gear number probed when the study does not list gears.
@@ -99,6 +102,10 @@ pub struct MapReport {
     pub fit_lim_percent: f64,
     /// Refinement rounds done after the first grid.
     pub refinement_rounds: usize,
+    /// The round whose map was kept: the best fit, at no loss of coverage (a
+    /// refined round that fits worse does not replace a coarser one).
+    #[serde(default)]
+    pub selected_round: usize,
     pub rounds: Vec<RoundReport>,
     /// Up to 100 of the unsettled points.
     pub unsettled: Vec<UnsettledPoint>,
@@ -253,6 +260,9 @@ fn journal_path(job: &Job<'_>, key: &str, grid: &MapGrid, name: &str) -> Option<
         .map(|d| d.join(key).join(format!("{}-{name}.jsonl", grid.kind)))
 }
 
+/// The best round so far: its map, validation, number, grid and chain results.
+type BestRound = (QuasiStaticMap, Option<Validation>, usize, MapGrid, Vec<ChainResult>);
+
 fn generate_map(
     job: &Job<'_>,
     observer: &dyn Observer,
@@ -266,7 +276,7 @@ fn generate_map(
     let mut prior: Option<Vec<Prior>> = None;
     let mut rounds: Vec<RoundReport> = Vec::new();
     let mut all_results: Vec<ChainResult>;
-    let mut best: Option<(QuasiStaticMap, Option<Validation>)>;
+    let mut best: Option<BestRound> = None;
     let mut first_round_sim_s = 0.0;
     let mut first_round_results: Vec<ChainResult> = Vec::new();
     let mut round = 0;
@@ -324,8 +334,24 @@ fn generate_map(
         }
         all_results = results;
         let fit = val.as_ref().map(|v| v.fit_percent);
-        let prev_fit = if round > 0 { rounds[round - 1].fit_percent } else { None };
-        best = Some((qs, val));
+        let coverage = val.as_ref().map_or(0.0, |v| v.coverage);
+        // the best round so far, as (fit, coverage)
+        let prev = best
+            .as_ref()
+            .and_then(|b| b.1.as_ref().map(|v| (v.fit_percent, v.coverage)));
+        let improves = |gain: f64| round_improves(fit, coverage, prev, gain);
+        if improves(0.0) {
+            best = Some((qs, val, round, grid.clone(), all_results.clone()));
+        } else if let Some((pf, _)) = prev {
+            observer.note(&format!(
+                "{kind}: round {round} fits worse ({} % over {:.1} % of the cycle) than round {} ({pf:.1} %); keeping round {}'s map",
+                fit.map_or("NaN".to_string(), |f| format!("{f:.1}")),
+                100.0 * coverage,
+                best.as_ref().map_or(0, |b| b.2),
+                best.as_ref().map_or(0, |b| b.2),
+            ));
+        }
+        let prev_fit = prev.map(|p| p.0);
         let Some(fit) = fit else { break };
         if fit >= job.settings.fit_lim_percent {
             break;
@@ -338,8 +364,8 @@ fn generate_map(
             break;
         }
         if let Some(p) = prev_fit {
-            // NaN counts as not improving.
-            if fit.partial_cmp(&(p + MIN_FIT_GAIN_PERCENT)) != Some(std::cmp::Ordering::Greater) {
+            // NaN, or a fit bought with lost coverage, counts as not improving.
+            if !improves(MIN_FIT_GAIN_PERCENT) {
                 observer.note(&format!(
                     "{kind}: refining did not improve the fit ({p:.1} % → {fit:.1} %); the grid is dense enough, \
                      the remaining misfit is transient"
@@ -356,7 +382,8 @@ fn generate_map(
         grid = fine;
         round += 1;
     }
-    let (qs, val) = best.ok_or_else(|| Error::Other("no map produced".to_string()))?;
+    let (qs, val, selected_round, sel_grid, sel_results) =
+        best.ok_or_else(|| Error::Other("no map produced".to_string()))?;
     let wall_s = t_start.elapsed().as_secs_f64();
     let slowest = first_round_results.iter().map(|r| r.max_settle_s).fold(0.0, f64::max);
     let (fixed_s, ratio) = if job.compare_fixed_stop && slowest > 0.0 {
@@ -379,22 +406,22 @@ fn generate_map(
     } else {
         (None, None)
     };
-    let unsettled: Vec<UnsettledPoint> = all_results
+    let unsettled: Vec<UnsettledPoint> = sel_results
         .iter()
         .flat_map(|r| r.unsettled.iter().copied())
         .take(100)
-        .map(|p| unsettled_point(&grid, p))
+        .map(|p| unsettled_point(&sel_grid, p))
         .collect();
     let mut fit_percent = BTreeMap::new();
     if let Some(v) = &val {
         fit_percent.insert(v.output.clone(), v.fit_percent);
     }
-    let last = rounds.last().cloned();
+    let selected = rounds.get(selected_round).cloned();
     let report = MapReport {
         map: kind,
-        grid_points: grid.len(),
+        grid_points: sel_grid.len(),
         operational_points: qs.map.count_defined(0),
-        unsettled_points: last.as_ref().map_or(0, |r| r.unsettled_points),
+        unsettled_points: selected.as_ref().map_or(0, |r| r.unsettled_points),
         simulated_points: rounds.iter().map(|r| r.simulated_points).sum(),
         region_tests: rounds.iter().map(|r| r.region_tests).sum(),
         simulated_s: rounds.iter().map(|r| r.simulated_s).sum(),
@@ -402,6 +429,7 @@ fn generate_map(
         fit_percent,
         fit_lim_percent: job.settings.fit_lim_percent,
         refinement_rounds: round,
+        selected_round,
         rounds,
         unsettled,
         slowest_settle_s: slowest,
@@ -410,6 +438,17 @@ fn generate_map(
         cache_key: key.to_string(),
     };
     Ok((qs, val, report))
+}
+
+/// Whether a round with `fit` [%] over `coverage` [fraction of the cycle] beats the best
+/// round so far, `best` = (fit, coverage), by more than `gain` [%]. A round without a
+/// fit never does; a fit over a smaller part of the cycle is not comparable.
+fn round_improves(fit: Option<f64>, coverage: f64, best: Option<(f64, f64)>, gain: f64) -> bool {
+    match (fit, best) {
+        (_, None) => true,
+        (Some(f), Some((bf, bc))) => f > bf + gain && coverage >= bc - COVERAGE_SLACK,
+        (None, Some(_)) => false,
+    }
 }
 
 fn unsettled_point(grid: &MapGrid, p: usize) -> UnsettledPoint {
@@ -655,4 +694,32 @@ fn assemble(job: &Job<'_>, grid: &MapGrid, results: &[ChainResult]) -> Result<Qu
         map,
         limits: Some(limits),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_refined_round_counts_only_if_it_fits_better_over_as_much_of_the_cycle() {
+        // the first round is always the best so far
+        assert!(round_improves(Some(50.0), 0.5, None, MIN_FIT_GAIN_PERCENT));
+        // better fit, same coverage
+        assert!(round_improves(Some(95.3), 1.0, Some((95.0, 1.0)), MIN_FIT_GAIN_PERCENT));
+        // a gain below the threshold is not an improvement (the grid is dense enough)
+        assert!(!round_improves(
+            Some(95.05),
+            1.0,
+            Some((95.0, 1.0)),
+            MIN_FIT_GAIN_PERCENT
+        ));
+        // worse fit
+        assert!(!round_improves(Some(46.3), 1.0, Some((95.0, 1.0)), 0.0));
+        // a higher fit over much less of the cycle (holes in the refined map) is not comparable
+        assert!(!round_improves(Some(94.6), 0.53, Some((91.0, 0.72)), 0.0));
+        // within the coverage slack it is
+        assert!(round_improves(Some(95.3), 0.991, Some((95.0, 1.0)), 0.0));
+        // no fit (NaN or no validation) never replaces a fitted round
+        assert!(!round_improves(None, 1.0, Some((80.0, 1.0)), 0.0));
+    }
 }

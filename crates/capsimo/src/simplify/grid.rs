@@ -47,6 +47,13 @@ pub struct MapGrid {
     /// m: forces run from −m·step to +m·step.
     pub force_half_count: usize,
     pub socs: Vec<f64>,
+    /// The study's speed and force steps [m/s, N], kept when the grid is halved:
+    /// the tolerances of the region tests, of landing on a force and of the
+    /// detector's signal floors scale with them, not with the refined steps (what
+    /// counts as meeting a reference does not change because the grid got denser;
+    /// tolerances halved with the steps rejected more and more good points).
+    pub tol_speed_step_mps: f64,
+    pub tol_force_step_n: f64,
 }
 
 impl MapGrid {
@@ -138,17 +145,28 @@ impl MapGrid {
             force_step_n: s.force_step_n,
             force_half_count: (s.force_max_n / s.force_step_n + 1e-9).floor() as usize,
             socs,
+            tol_speed_step_mps: s.speed_step_mps,
+            tol_force_step_n: s.force_step_n,
         })
     }
 
-    /// The grid with both continuous step sizes halved (paper Section 3.6.2);
-    /// every old point is a point of the new grid ([`MapGrid::refined_index`]).
+    /// The grid with every continuous step halved (paper Section 3.6.2): speed,
+    /// force and, for f_EM, the soc levels (a midpoint between neighbours); every
+    /// old point is a point of the new grid ([`MapGrid::refined_index`]).
     pub fn halved(&self) -> MapGrid {
+        let mut socs = Vec::with_capacity(2 * self.socs.len());
+        for (i, &s) in self.socs.iter().enumerate() {
+            if i > 0 {
+                socs.push(0.5 * (self.socs[i - 1] + s));
+            }
+            socs.push(s);
+        }
         MapGrid {
             speed_step_mps: self.speed_step_mps / 2.0,
             speed_count: 2 * self.speed_count - 1,
             force_step_n: self.force_step_n / 2.0,
             force_half_count: 2 * self.force_half_count,
+            socs,
             ..self.clone()
         }
     }
@@ -183,7 +201,7 @@ impl MapGrid {
     }
     /// Index in `self.halved()` of the point `(g, v, f, s)` of `self`.
     pub fn refined_index(&self, fine: &MapGrid, g: usize, v: usize, f: usize, s: usize) -> usize {
-        fine.index(g, 2 * v, 2 * f, s)
+        fine.index(g, 2 * v, 2 * f, if self.socs.is_empty() { s } else { 2 * s })
     }
 
     /// The chains of this grid: one per (gear, soc level), in a fixed order.
@@ -245,7 +263,27 @@ mod tests {
         for f in 0..g.force_count() {
             assert_eq!(g.force(f).to_bits(), h.force(2 * f).to_bits());
         }
+        // soc levels: midpoints between the old ones, which keep their bits and indices
+        assert_eq!(h.socs.len(), 9);
+        for (s, &x) in g.socs.iter().enumerate() {
+            assert_eq!(x.to_bits(), h.socs[2 * s].to_bits());
+        }
+        assert!((h.socs[1] - 0.5 * (g.socs[0] + g.socs[1])).abs() < 1e-15);
+        // the point's coordinates, decoded from its number
+        let at = |m: &MapGrid, p: usize| {
+            let (ns, nf) = (m.soc_count(), m.force_count());
+            let (s, f, v) = (p % ns, (p / ns) % nf, (p / ns / nf) % m.speed_count);
+            (p / ns / nf / m.speed_count, m.speed(v), m.force(f), m.socs[s])
+        };
+        for (gi, v, f, s) in [(0, 0, 0, 0), (1, 10, 40, 4), (1, 3, 7, 2)] {
+            assert_eq!(at(&g, g.index(gi, v, f, s)), at(&h, g.refined_index(&h, gi, v, f, s)));
+        }
+        // f_ICE has no soc axis
+        let i = MapGrid::from_settings(MapKind::Ice, &settings(), &[1, 2], (0.4, 0.6)).unwrap();
+        assert_eq!(i.halved().soc_count(), 1);
+        assert_eq!(i.refined_index(&i.halved(), 1, 2, 3, 0), i.halved().index(1, 4, 6, 0));
         assert_eq!(g.chains().len(), 10);
+        assert_eq!(h.chains().len(), 18);
     }
 
     #[test]
