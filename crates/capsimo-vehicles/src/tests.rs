@@ -485,3 +485,31 @@ fn creeping_in_first_is_steady() {
     assert!(hi - lo < 1.0, "F_w between {lo} and {hi} N");
     assert!((get(m.as_ref(), "wheel_speed") - 1.0).abs() < 0.01);
 }
+
+#[test]
+fn the_rev_limiter_holds_the_engine_below_the_top_of_its_map() {
+    // 20 m/s in first would be ≈ 8900 rpm; the map (and the engine) ends at 6000 rpm
+    for name in ["conventional", "parallel"] {
+        let mut m = builtin(name, None).unwrap();
+        if m.signal_index("em_enable").is_some() {
+            set(m.as_mut(), "em_enable", 0.0); // engine alone
+        }
+        set(m.as_mut(), "gear_request", 1.0);
+        set(m.as_mut(), "speed_ref", 20.0);
+        run_for(m.as_mut(), 40.0);
+        let rpm = get(m.as_ref(), "engine_speed") * 60.0 / std::f64::consts::TAU;
+        assert!(rpm <= 6000.0 && rpm > 5700.0, "{name}: {rpm} rpm");
+        assert!(
+            get(m.as_ref(), "wheel_speed") < 13.5,
+            "{name}: {} m/s",
+            get(m.as_ref(), "wheel_speed")
+        );
+        assert_eq!(
+            get(m.as_ref(), "accel_pedal"),
+            1.0,
+            "{name}: the driver is on full pedal"
+        );
+        let bal = balance_rel(m.as_ref());
+        assert!(bal.abs() < 1e-5, "{name}: energy balance {bal}");
+    }
+}

@@ -23,10 +23,12 @@ const V_EPS: f64 = 0.05;
 const W_EPS: f64 = 0.5;
 /// Clutch slip at which the commanded clutch torque is fully transmitted [rad/s].
 const SLIP_FULL: f64 = 30.0;
+/// Speed band below the engine map's top speed over which the rev limiter cuts the torque [rad/s].
+const REV_BAND: f64 = 20.0;
 /// Engine speed controller gain [N·m/(rad/s)] (idle, launch, synchronisation).
 const K_GOV: f64 = 1.0;
 /// Model version: part of the identity fingerprint.
-pub const MODEL_VERSION: &str = "capsimo-vehicles/3";
+pub const MODEL_VERSION: &str = "capsimo-vehicles/4";
 
 // Continuous state layout.
 const V: usize = 0; // vehicle speed [m/s]
@@ -589,6 +591,11 @@ impl Vehicle {
         } else {
             0.0
         };
+        // Rev limiter: the full-load torque fades to the closed-throttle torque over the last
+        // REV_BAND below the top of the engine's map, so no load can hold the engine above it
+        // (the tables would otherwise be read, clamped, at any speed: 9000 rpm in first gear).
+        let rev = fclamp((self.eng.speed_max_rad_s - we) * (1.0 / REV_BAND), 0.0, 1.0);
+        let t_max = t_ct + (t_max - t_ct) * rev;
         let t_top = fmax(t_max, t_ct);
         let te = fclamp(x[TE], t_ct, t_top);
 
@@ -944,7 +951,8 @@ impl Vehicle {
                 // for the NEDC, the car slows in second and the clutch opens near 10 km/h.
                 let coasting_into_first = d.gear == 2 && o.f_dem <= 0.0;
                 // kick-down: the demand is beyond full load in this gear
-                let kick = o.accel >= 0.99;
+                // (not near the top of the schedule: there the answer is the upshift)
+                let kick = o.accel >= 0.99 && w < up;
                 // and only into a gear whose full load still covers the demand (else the car
                 // would be power-limited in it and kick down again)
                 let next_covers = d.gear < n && {
@@ -952,7 +960,10 @@ impl Vehicle {
                     let w_next = v * gk.k;
                     0.75 * self.eng.max_torque_nm.eval(w_next) * gk.ig * self.inv_r > o.f_dem
                 };
-                if w > up && next_covers && !kick {
+                // (a gear already at full load shifts up anyway: the next one gives more power
+                // at the rev limit)
+                let saturated = o.accel >= 0.99;
+                if w > up && (next_covers || saturated) && !kick {
                     target = d.gear + 1;
                 } else if (w < down || kick) && d.gear > 1 && d.clutch != Clutch::Slip && !coasting_into_first {
                     // not while a shift is still synchronising (the pedal reads high then), and
