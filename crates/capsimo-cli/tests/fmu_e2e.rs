@@ -177,6 +177,13 @@ fn simplify_and_run_through_the_fmu_equal_the_builtin_model() {
         serde_json::from_str(&std::fs::read_to_string(o_fmu.join("simplify.json")).unwrap()).unwrap();
     let model = &report["configurations"][0]["model"]["name"];
     assert!(model.as_str().unwrap().contains("parallel"), "{model}");
+    // Figure 7 of each map, as SVG and PNG
+    for m in ["f_ice", "f_em"] {
+        let svg = std::fs::read_to_string(o_fmu.join(format!("parallel/validation_{m}.svg"))).unwrap();
+        assert!(svg.starts_with("<svg") && svg.contains("quasi-static model"), "{m}.svg");
+        let png = std::fs::read(o_fmu.join(format!("parallel/validation_{m}.png"))).unwrap();
+        assert!(png.starts_with(b"\x89PNG") && png.len() > 1000, "{m}.png");
+    }
 
     // capsimo run: maps from the cache of the runs above, the own-controller
     // trace, the optimum and its replay in the dynamic model.

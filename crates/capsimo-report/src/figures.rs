@@ -218,6 +218,38 @@ pub fn validation(id: &str, title: &str, y_label: &str, t: &[f64], dynamic: &[f6
     f
 }
 
+/// Figure 7 for one validated map of configuration `config`: fuel flow in g/s, d soc/dt
+/// in 1/s, the fit and the share of the cycle the maps could replay in the caption.
+pub fn validation_of(config: &str, v: &capsimo::simplify::Validation) -> Figure {
+    let (label, scale) = if v.output == capsimo::map::names::MDOT_F {
+        ("fuel flow [g/s]", 1000.0)
+    } else {
+        ("d soc/dt [1/s]", 1.0)
+    };
+    let d: Vec<f64> = v.trace.dynamic.iter().map(|x| x * scale).collect();
+    let q: Vec<f64> = v.trace.quasi_static.iter().map(|x| x * scale).collect();
+    let id: String = format!("validation-{config}-{}", v.map.name())
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    let mut f = validation(
+        &id,
+        &format!("Validation of {} ({config}), fit {:.1} %", v.map.name(), v.fit_percent),
+        label,
+        &v.trace.time_s,
+        &d,
+        &q,
+    );
+    f.caption.push_str(&format!(" Coverage {:.1} %.", 100.0 * v.coverage));
+    f
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -547,28 +547,7 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
     figs.push(figures::cumulative_fuel(&all_runs));
     for e in evs {
         for v in &e.prepared.validations {
-            let (label, scale) = if v.output == names::MDOT_F {
-                ("fuel flow [g/s]", 1000.0)
-            } else {
-                ("d soc/dt [1/s]", 1.0)
-            };
-            let d: Vec<f64> = v.trace.dynamic.iter().map(|x| x * scale).collect();
-            let q: Vec<f64> = v.trace.quasi_static.iter().map(|x| x * scale).collect();
-            let mut f = figures::validation(
-                &format!("validation-{}-{}", sanitize(&e.prepared.name), v.map.name()),
-                &format!(
-                    "Validation of {} ({}), fit {:.1} %",
-                    v.map.name(),
-                    e.prepared.name,
-                    v.fit_percent
-                ),
-                label,
-                &v.trace.time_s,
-                &d,
-                &q,
-            );
-            f.caption.push_str(&format!(" Coverage {:.1} %.", 100.0 * v.coverage));
-            figs.push(f);
+            figs.push(figures::validation_of(&e.prepared.name, v));
         }
     }
 

@@ -308,6 +308,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         for v in &outcome.validations {
             let path = dir.join(format!("validation_{}.csv", v.map.name()));
             std::fs::write(&path, v.trace.to_csv_string()).with_context(|| format!("writing {}", path.display()))?;
+            // the paper's Figure 7, for reports
+            let fig = capsimo_report::figures::validation_of(&c.name, v);
+            let svg = dir.join(format!("validation_{}.svg", v.map.name()));
+            std::fs::write(&svg, capsimo_report::svg::to_svg(&fig))
+                .with_context(|| format!("writing {}", svg.display()))?;
+            let png = dir.join(format!("validation_{}.png", v.map.name()));
+            std::fs::write(&png, capsimo_report::png::to_png(&fig))
+                .with_context(|| format!("writing {}", png.display()))?;
         }
         for r in &outcome.report.maps {
             let fits: Vec<String> = r.fit_percent.iter().map(|(k, v)| format!("{k} fit {v:.1} %")).collect();
