@@ -190,7 +190,10 @@ fn a_low_fit_halves_the_grid_and_simulates_only_new_points() {
         // Each simulated point is a new operational point, a region test or unsettled.
         assert!(
             r1.simulated_points
-                <= r1.operational_points - r0.operational_points + r1.region_tests + r1.unsettled_points
+                <= r1.operational_points - r0.operational_points
+                    + r1.region_tests
+                    + r1.unsettled_points
+                    + r1.unsettled_beyond_limit_points
         );
         // f_ICE: only the new speeds and forces are simulated, far fewer than all points.
         // (f_EM also gains soc levels, whose chains are simulated whole.)

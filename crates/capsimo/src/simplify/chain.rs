@@ -86,8 +86,14 @@ pub struct ChainResult {
     /// so a resumed run is bit-identical.
     #[serde(with = "f64_bits")]
     pub points: Vec<(usize, f64)>,
-    /// Grid point numbers that never settled within the cap (stored as NaN).
+    /// Grid point numbers that never settled within the cap, between accepted points
+    /// of their speed (holes inside the region, stored as NaN).
     pub unsettled: Vec<usize>,
+    /// Points that never settled beyond the last accepted force of their speed: the
+    /// region ends before them (outside, NaN), but they were not proven outside by a
+    /// test either, so they are reported apart from the holes.
+    #[serde(default)]
+    pub unsettled_beyond_limit: Vec<usize>,
     /// Model time simulated by this chain [s].
     pub simulated_s: f64,
     /// Grid points simulated (new points only, tests included).
@@ -213,6 +219,7 @@ impl<'a> ChainRunner<'a> {
             ranges: vec![None; grid.speed_count],
             points: Vec::new(),
             unsettled: Vec::new(),
+            unsettled_beyond_limit: Vec::new(),
             simulated_s: 0.0,
             simulated_points: 0,
             tests: 0,
@@ -291,12 +298,16 @@ impl<'a> ChainRunner<'a> {
         let mut road_est = f_road;
         let mut last = None;
         let mut unsettled_run = 0usize;
+        // unsettled points since the last accepted one: holes if a later point is
+        // accepted, beyond the limit if none is
+        let mut pending: Vec<usize> = Vec::new();
         let max_force = grid.force_half_count as f64 * grid.force_step_n;
         for fi in forces {
             let p = grid.index(chain.gear_index, vi, fi, chain.soc_index);
             match prior.map(|pr| pr[p]).unwrap_or(Prior::Unknown) {
                 Prior::Value(x) => {
                     out.points.push((p, x));
+                    out.unsettled.append(&mut pending);
                     last = Some(fi);
                     continue;
                 }
@@ -359,7 +370,7 @@ impl<'a> ChainRunner<'a> {
                 // F_w = F_road + F_load, so this is an oscillation (e.g. fuel cut
                 // toggling), not a force the vehicle cannot meet: unsettled, not outside.
                 Some((_, err)) if !unsettled && err.abs() > FORCE_ACCEPT_FRACTION * grid.tol_force_step_n => {
-                    out.unsettled.push(p);
+                    pending.push(p);
                     unsettled_run += 1;
                     if unsettled_run as f64 * grid.force_step_n >= UNSETTLED_SPAN_TO_STOP_FRACTION * max_force {
                         out.tests += 1;
@@ -369,13 +380,14 @@ impl<'a> ChainRunner<'a> {
                 Some((y, _)) if !unsettled => {
                     unsettled_run = 0;
                     out.points.push((p, y));
+                    out.unsettled.append(&mut pending);
                     out.max_settle_s = out.max_settle_s.max(settle_s);
                     last = Some(fi);
                 }
                 // Within the references but never steady: reported and left NaN;
                 // the chain goes on, but the limits end at the last accepted point.
                 _ if unsettled => {
-                    out.unsettled.push(p);
+                    pending.push(p);
                     unsettled_run += 1;
                     if unsettled_run as f64 * grid.force_step_n >= UNSETTLED_SPAN_TO_STOP_FRACTION * max_force {
                         out.tests += 1;
@@ -389,6 +401,7 @@ impl<'a> ChainRunner<'a> {
                 }
             }
         }
+        out.unsettled_beyond_limit.append(&mut pending);
         Ok(last)
     }
 

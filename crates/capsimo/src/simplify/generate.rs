@@ -57,7 +57,10 @@ pub struct RoundReport {
     pub force_step_n: f64,
     pub grid_points: usize,
     pub operational_points: usize,
+    /// Points that never settled inside the region (holes, NaN).
     pub unsettled_points: usize,
+    /// Points that never settled beyond the last accepted force of their speed (outside).
+    pub unsettled_beyond_limit_points: usize,
     /// New grid points simulated in this round (tests included).
     pub simulated_points: usize,
     /// Region tests (points simulated and found outside).
@@ -89,7 +92,12 @@ pub struct MapReport {
     pub grid_points: usize,
     /// Points inside the operating region (defined in the map).
     pub operational_points: usize,
+    /// Points inside the region that never settled within the time cap (holes, NaN).
     pub unsettled_points: usize,
+    /// Points that never settled beyond the last accepted force of their gear and
+    /// speed: outside the region (NaN, beyond the limits), reported apart.
+    #[serde(default)]
+    pub unsettled_beyond_limit_points: usize,
     /// Grid points simulated over all rounds (tests included; the paper's 54,180).
     pub simulated_points: usize,
     pub region_tests: usize,
@@ -306,6 +314,7 @@ fn generate_map(
         };
         let sim_s: f64 = results.iter().map(|r| r.simulated_s).sum();
         let unsettled: usize = results.iter().map(|r| r.unsettled.len()).sum();
+        let beyond: usize = results.iter().map(|r| r.unsettled_beyond_limit.len()).sum();
         rounds.push(RoundReport {
             round,
             speed_step_mps: grid.speed_step_mps,
@@ -313,6 +322,7 @@ fn generate_map(
             grid_points: grid.len(),
             operational_points: qs.map.count_defined(0),
             unsettled_points: unsettled,
+            unsettled_beyond_limit_points: beyond,
             simulated_points: results.iter().map(|r| r.simulated_points).sum(),
             region_tests: results.iter().map(|r| r.tests).sum(),
             simulated_s: sim_s,
@@ -324,8 +334,13 @@ fn generate_map(
         });
         if unsettled > 0 {
             observer.note(&format!(
-                "{kind} round {round}: {unsettled} point(s) never settled within {} s (left NaN; see `unsettled` in the report)",
+                "{kind} round {round}: {unsettled} point(s) inside the region never settled within {} s (left NaN; see `unsettled` in the report)",
                 job.settings.point_time_cap_s
+            ));
+        }
+        if beyond > 0 {
+            observer.note(&format!(
+                "{kind} round {round}: {beyond} point(s) beyond the force limits never settled (outside the region)"
             ));
         }
         if round == 0 {
@@ -422,6 +437,7 @@ fn generate_map(
         grid_points: sel_grid.len(),
         operational_points: qs.map.count_defined(0),
         unsettled_points: selected.as_ref().map_or(0, |r| r.unsettled_points),
+        unsettled_beyond_limit_points: selected.as_ref().map_or(0, |r| r.unsettled_beyond_limit_points),
         simulated_points: rounds.iter().map(|r| r.simulated_points).sum(),
         region_tests: rounds.iter().map(|r| r.region_tests).sum(),
         simulated_s: rounds.iter().map(|r| r.simulated_s).sum(),
