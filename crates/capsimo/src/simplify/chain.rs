@@ -16,8 +16,14 @@ use serde::{Deserialize, Serialize};
 pub(crate) const SOC_HOLD_TAU_S: f64 = 1.0;
 /// soc must be this close to its level before a point may count as settled.
 const SOC_HOLD_TOL: f64 = 1e-4;
-/// Force corrections of F_load per point before giving up on landing exactly.
-const MAX_FORCE_CORRECTIONS: usize = 4;
+/// Force corrections of F_load per point before settling for a landing within
+/// [`FORCE_ACCEPT_FRACTION`] instead of [`FORCE_LAND_FRACTION`].
+const FORCE_CORRECTIONS_EXACT: usize = 4;
+/// Corrections before giving up on a point altogether. A settle that the detector
+/// ends while the driver is still closing the last hundredths of m/s measures F_w
+/// with the vehicle's inertia in it; four corrections left points 0.3 N outside
+/// the acceptance band (HEV f_ICE, 5th gear, −4 kN), more let the drift die out.
+const MAX_FORCE_CORRECTIONS: usize = 8;
 /// Fraction of the force step within which the measured F_w counts as on the grid.
 const FORCE_LAND_FRACTION: f64 = 0.01;
 /// A point whose F_w is still further than this fraction of the force step
@@ -322,7 +328,7 @@ impl<'a> ChainRunner<'a> {
             let mut settle_s = 0.0;
             let mut last_miss_v = None;
             let mut offset = false;
-            for _ in 0..MAX_FORCE_CORRECTIONS {
+            for attempt in 1..=MAX_FORCE_CORRECTIONS {
                 let short = unsettled_run > 0;
                 match self.settle(v_ref, f_load, true, short)? {
                     Settle::Outside => break,
@@ -355,7 +361,8 @@ impl<'a> ChainRunner<'a> {
                         road_est = f - f_load;
                         let err = f_grid - f;
                         accepted = Some((y, err));
-                        if err.abs() <= land_tol {
+                        let accept_tol = FORCE_ACCEPT_FRACTION * grid.tol_force_step_n;
+                        if err.abs() <= land_tol || (attempt >= FORCE_CORRECTIONS_EXACT && err.abs() <= accept_tol) {
                             break;
                         }
                         f_load += err;

@@ -22,7 +22,7 @@ use std::time::Instant;
 
 /// Bumped whenever a change to the generator changes the maps it makes, so
 /// old caches are not reused.
-const GENERATOR_VERSION: &str = "simplify-4";
+const GENERATOR_VERSION: &str = "simplify-5";
 /// A refined round may replay this much less of the cycle [fraction] than the best so
 /// far and still count: a fit over fewer samples is not comparable otherwise.
 const COVERAGE_SLACK: f64 = 0.01;
