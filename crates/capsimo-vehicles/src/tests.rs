@@ -467,6 +467,25 @@ fn overrun_downshifts_do_not_blip_the_throttle() {
 }
 
 #[test]
+fn the_engine_does_not_bog_below_idle_when_coasting_to_a_stop() {
+    // dragged toward 0.9·idle with the clutch closed, the idle controller fuels the engine
+    // before the clutch opens (it fell to 470 rpm when it did not)
+    let tr = nedc_trace("conventional");
+    let mut m = builtin("conventional", None).unwrap();
+    let cycle = capsimo::cycle::DriveCycle::builtin("nedc").unwrap();
+    let mut min_rpm = f64::MAX;
+    for (k, s) in tr.iter().enumerate() {
+        set(m.as_mut(), "speed_ref", cycle.speed_at((k + 1) as f64 * 0.1));
+        m.step(0.1).unwrap();
+        let coasting = s.3 == 0.0 && s.4 > 0.2 && k > 0 && s.4 < tr[k - 1].4;
+        if coasting {
+            min_rpm = min_rpm.min(get(m.as_ref(), "engine_speed") * 60.0 / std::f64::consts::TAU);
+        }
+    }
+    assert!(min_rpm > 0.85 * 800.0, "engine at {min_rpm} rpm while coasting");
+}
+
+#[test]
 fn creeping_in_first_is_steady() {
     // 1 m/s in first is below idle at the gearbox input: the clutch slips and transmits the
     // demand; no braking against it, no chatter between slip and open.

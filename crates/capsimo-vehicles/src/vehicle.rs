@@ -28,7 +28,7 @@ const REV_BAND: f64 = 20.0;
 /// Engine speed controller gain [N·m/(rad/s)] (idle, launch, synchronisation).
 const K_GOV: f64 = 1.0;
 /// Model version: part of the identity fingerprint.
-pub const MODEL_VERSION: &str = "capsimo-vehicles/4";
+pub const MODEL_VERSION: &str = "capsimo-vehicles/5";
 
 // Continuous state layout.
 const V: usize = 0; // vehicle speed [m/s]
@@ -710,6 +710,13 @@ impl Vehicle {
                     tm = if own { t_in_req } else { inp.split_f * r / ig };
                 }
             }
+        }
+        if locked && running {
+            // The idle-speed controller stays on beside the driver's demand (the larger wins):
+            // dragged below idle on the overrun, the engine is fuelled before the clutch opens
+            // at 0.9·idle. Without it the engine coasted to the clutch opening at zero fuel and
+            // then bogged to 470 rpm before its governor caught it.
+            te_cmd = fmax(te_cmd, t_aux + K_GOV * (self.w_idle - we));
         }
         if !running || d.fuel_cut {
             te_cmd = t_ct;
