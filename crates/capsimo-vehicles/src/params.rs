@@ -70,9 +70,11 @@ pub struct DrivelineParams {
     pub efficiency_csv: Option<String>,
     /// Gearbox input shaft inertia [kg·m²] (clutch disc, input shaft).
     pub input_inertia_kg_m2: f64,
-    /// Upshift engine speed at zero and full accelerator [rpm].
+    /// Upshift engine speed at zero and full accelerator [rpm]. The schedule's
+    /// "accelerator" is the driver's power demand over the engine's rated power
+    /// (gear-independent, so an upshift does not call for the downshift back).
     pub upshift_rpm: [f64; 2],
-    /// Downshift engine speed at zero and full accelerator [rpm].
+    /// Downshift engine speed at zero and full accelerator [rpm] (same accelerator).
     pub downshift_rpm: [f64; 2],
     /// Minimum time between shifts [s].
     pub min_shift_interval_s: f64,
