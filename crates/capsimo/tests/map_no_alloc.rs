@@ -2,7 +2,8 @@
 //! nothing: checked with the counting global allocator of `allocation-counter`
 //! (installed in this test binary only).
 
-use capsimo::map::{Axis, ForceLimits, Grid, GridMap, OutputInfo};
+use capsimo::map::{Axis, ForceLimits, Grid, GridMap, MapMeta, OutputInfo, QuasiStaticMap};
+use capsimo::quasistatic::{EmMap, SocMap};
 use capsimo::simplify::steady::{DerivativeTest, SteadyParams, SteadyStateDetector};
 
 fn allocations_during(f: impl FnOnce()) -> u64 {
@@ -27,6 +28,17 @@ fn interpolation_and_detection_do_not_allocate() {
         }
     }
     let limits = ForceLimits::from_map(&map, 2, None).expect("limits");
+    // the quasi-static model's f_EM evaluation (speed lines, extrapolation at the limits)
+    let mut em_map = GridMap::new(map.grid().clone(), vec![OutputInfo::new("dsoc_dt", "1/s")]).expect("map");
+    for p in 0..em_map.grid().len() {
+        em_map.grid().coords(p, &mut x);
+        // the top force shrinks with speed, so the speed-line path is taken between speeds
+        if x[2] <= 100.0 - 75.0 * x[1] {
+            em_map.set_point(p, &[1e-5 * x[1] * x[2] - x[3]]).expect("set");
+        }
+    }
+    let q_em = QuasiStaticMap::new(MapMeta::new("f_em", None, "test"), em_map);
+    let em = EmMap::new(&q_em).expect("f_em");
     let mut det = SteadyStateDetector::new(3, 0.1, &SteadyParams::default()).expect("detector");
     let mut naive = DerivativeTest::new(3, 0.1, &SteadyParams::default()).expect("test");
     let mut out = [0.0; 2];
@@ -45,6 +57,10 @@ fn interpolation_and_detection_do_not_allocate() {
                 acc += hi - lo;
             }
             limits.limits_at_conservative(&q[..2]);
+            let e = em.soc_dot_per_s(q[0] as u32, q[1], q[2], q[3]);
+            if e.is_finite() {
+                acc += e;
+            }
             let z = [f, 0.5 * f, 1.0];
             det.push(&z);
             naive.push(&z);

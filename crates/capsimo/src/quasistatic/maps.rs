@@ -1,7 +1,8 @@
 //! The generated (or user-given) quasi-static maps seen through the
 //! [`FuelMap`] / [`SocMap`] traits: f_ICE(gear, v_w, f_w) → mdot_f and
 //! f_EM(gear, v_w, f_w, soc) → dsoc_dt, axes found by name, limits from the
-//! stored region (conservative interpolation) or derived from the map's NaNs.
+//! stored region (or derived from the map's NaNs), evaluated speed line by speed
+//! line ([`SpeedLines`]) so that the whole region between two speeds is usable.
 
 use super::{FuelMap, SocMap};
 use crate::map::{names, ForceLimits, QuasiStaticMap};
@@ -24,6 +25,92 @@ fn limits_of(q: &QuasiStaticMap, load_axis: usize, out: usize) -> Result<ForceLi
     }
 }
 
+/// Tolerance on the force limits when a load is checked against them [N]:
+/// round-off of a limit interpolated between speed breakpoints.
+const LIMIT_TOL_N: f64 = 1e-6;
+
+/// A map output evaluated speed line by speed line. Plain multilinear
+/// interpolation needs all corners of a cell, so between two speed breakpoints
+/// it could only use the smaller of their force limits: where the limit falls
+/// steeply with speed (an engine or machine at full power, F_max ∝ 1/v) that cut
+/// up to one speed step's worth of force (2,300 → 2,050 N at 9 m/s for the HEV's
+/// machine in 2nd gear). Here the value at (gear, v, F[, soc]) is the linear blend
+/// in v of the two neighbouring speed lines at the same F, each line taken inside
+/// its own limits and continued linearly from its last force step beyond them,
+/// and the limits are the linear interpolation of the two lines' limits. At the
+/// breakpoints, and wherever all corners exist, this is the multilinear value.
+struct SpeedLines<'a> {
+    q: &'a QuasiStaticMap,
+    out: usize,
+    limits: ForceLimits,
+}
+
+impl<'a> SpeedLines<'a> {
+    /// Value of line `vi` (gear index `gi`) at load `f` and, for f_EM, `soc`.
+    fn line(&self, gi: usize, vi: usize, f: f64, soc: Option<f64>) -> Option<f64> {
+        let axes = self.q.map.axes();
+        let nv = axes[1].len();
+        let (lo, hi) = self.limits.at_point(gi * nv + vi)?;
+        let x = |ff: f64| {
+            let mut x = [axes[0].values()[gi], axes[1].values()[vi], ff, 0.0];
+            let n = if let Some(s) = soc {
+                x[3] = s;
+                4
+            } else {
+                3
+            };
+            self.q.map.interp(self.out, &x[..n])
+        };
+        let fb = axes[2].values();
+        let (edge, inner) = if f > hi {
+            (hi, fb.iter().rev().copied().find(|&b| b < hi))
+        } else if f < lo {
+            (lo, fb.iter().copied().find(|&b| b > lo))
+        } else {
+            return x(f);
+        };
+        let y_edge = x(edge)?;
+        match inner {
+            Some(b) => {
+                let y_in = x(b)?;
+                Some(y_edge + (f - edge) * (y_edge - y_in) / (edge - b))
+            }
+            None => Some(y_edge),
+        }
+    }
+
+    /// The limits at (gear, v): linear between the speed lines.
+    fn limits_at(&self, gear: u32, v_mps: f64) -> Option<(f64, f64)> {
+        self.limits.limits_at(&[gear as f64, v_mps])
+    }
+
+    /// The value at (gear, v, f[, soc]): the blend of the speed lines inside the (linear)
+    /// limits, NaN outside them or where a line has a hole. Where a cell has all its
+    /// corners this is the multilinear value (interpolating each line, then in v, is
+    /// multilinear interpolation); the path taken depends on (gear, v, f) only, so the
+    /// value stays linear in soc between soc breakpoints, as [`SocMap`] promises.
+    fn value(&self, gear: u32, v_mps: f64, f: f64, soc: Option<f64>) -> f64 {
+        let axes = self.q.map.axes();
+        let (Some(gi), Some((vi, t))) = (axes[0].position(gear as f64), axes[1].locate(v_mps)) else {
+            return f64::NAN;
+        };
+        match self.limits_at(gear, v_mps) {
+            Some((lo, hi)) if f >= lo - LIMIT_TOL_N && f <= hi + LIMIT_TOL_N => {}
+            _ => return f64::NAN,
+        }
+        let a = if t < 1.0 { self.line(gi, vi, f, soc) } else { Some(0.0) };
+        let b = if t > 0.0 {
+            self.line(gi, vi + 1, f, soc)
+        } else {
+            Some(0.0)
+        };
+        match (a, b) {
+            (Some(a), Some(b)) => (1.0 - t) * a + t * b,
+            _ => f64::NAN,
+        }
+    }
+}
+
 /// Below this wheel speed [m/s] a vehicle is launching: f_ICE and its limits
 /// are taken at the next speed breakpoint (up to this speed) where the map has
 /// them, when the map has nothing at the speed itself.
@@ -38,10 +125,7 @@ pub const LAUNCH_SPEED_MPS: f64 = 3.0;
 /// f_ICE as a [`FuelMap`], with the launch rule of [`LAUNCH_SPEED_MPS`].
 pub struct IceMap<'a> {
     q: &'a QuasiStaticMap,
-    out: usize,
-    /// Positions of gear, v_w, f_w in the grid.
-    at: [usize; 3],
-    limits: ForceLimits,
+    lines: SpeedLines<'a>,
     /// Speed breakpoints up to the launch speed, ascending.
     launch_speeds: Vec<f64>,
 }
@@ -64,7 +148,11 @@ impl<'a> IceMap<'a> {
             .map
             .output_index(names::MDOT_F)
             .ok_or_else(|| Error::Other(format!("map '{}' has no output '{}'", q.meta.kind, names::MDOT_F)))?;
-        let limits = limits_of(q, 2, out)?;
+        let lines = SpeedLines {
+            q,
+            out,
+            limits: limits_of(q, 2, out)?,
+        };
         let launch_speeds = q.map.axes()[1]
             .values()
             .iter()
@@ -73,19 +161,13 @@ impl<'a> IceMap<'a> {
             .collect();
         Ok(IceMap {
             q,
-            out,
-            at,
-            limits,
+            lines,
             launch_speeds,
         })
     }
 
     fn at_speed(&self, gear: u32, v_mps: f64, f_ice_n: f64) -> f64 {
-        let mut x = [0.0; 3];
-        x[self.at[0]] = gear as f64;
-        x[self.at[1]] = v_mps;
-        x[self.at[2]] = f_ice_n;
-        self.q.map.interp(self.out, &x).unwrap_or(f64::NAN)
+        self.lines.value(gear, v_mps, f_ice_n, None)
     }
 
     /// The speeds a launch at `v_mps` may borrow from: breakpoints above it up to the launch speed.
@@ -122,10 +204,9 @@ impl FuelMap for IceMap<'_> {
             .find(|m| m.is_finite() && *m >= 0.0)
     }
     fn ice_force_limits_n(&self, gear: u32, v_mps: f64) -> Option<(f64, f64)> {
-        self.limits.limits_at_conservative(&[gear as f64, v_mps]).or_else(|| {
-            self.launch_from(v_mps)
-                .find_map(|b| self.limits.limits_at_conservative(&[gear as f64, b]))
-        })
+        self.lines
+            .limits_at(gear, v_mps)
+            .or_else(|| self.launch_from(v_mps).find_map(|b| self.lines.limits_at(gear, b)))
     }
 }
 
@@ -136,8 +217,7 @@ const SOC_EDGE_TOL: f64 = 1e-9;
 /// f_EM as a [`SocMap`].
 pub struct EmMap<'a> {
     q: &'a QuasiStaticMap,
-    out: usize,
-    limits: ForceLimits,
+    lines: SpeedLines<'a>,
     soc_lo: f64,
     soc_hi: f64,
 }
@@ -161,12 +241,15 @@ impl<'a> EmMap<'a> {
             .map
             .output_index(names::DSOC_DT)
             .ok_or_else(|| Error::Other(format!("map '{}' has no output '{}'", q.meta.kind, names::DSOC_DT)))?;
-        let limits = limits_of(q, 2, out)?;
+        let lines = SpeedLines {
+            q,
+            out,
+            limits: limits_of(q, 2, out)?,
+        };
         let soc_axis = &q.map.axes()[3];
         Ok(EmMap {
             q,
-            out,
-            limits,
+            lines,
             soc_lo: soc_axis.min(),
             soc_hi: soc_axis.max(),
         })
@@ -195,11 +278,7 @@ impl EmMap<'_> {
 
 impl SocMap for EmMap<'_> {
     fn soc_dot_per_s(&self, gear: u32, v_mps: f64, f_em_n: f64, soc: f64) -> f64 {
-        let soc = self.snap_soc(soc);
-        self.q
-            .map
-            .interp(self.out, &[gear as f64, v_mps, f_em_n, soc])
-            .unwrap_or(f64::NAN)
+        self.lines.value(gear, v_mps, f_em_n, Some(self.snap_soc(soc)))
     }
     fn soc_breakpoints(&self) -> Option<&[f64]> {
         // Multilinear in (gear, v_w, f_w, soc): linear in soc between the axis's breakpoints.
@@ -211,7 +290,7 @@ impl SocMap for EmMap<'_> {
     }
     fn em_force_limits_n(&self, gear: u32, v_mps: f64, _soc: f64) -> Option<(f64, f64)> {
         // The limits are stored per (gear, v_w); soc-dependent holes are the map's own NaN.
-        self.limits.limits_at_conservative(&[gear as f64, v_mps])
+        self.lines.limits_at(gear, v_mps)
     }
 }
 
@@ -240,6 +319,52 @@ mod tests {
             }
         }
         QuasiStaticMap::with_region_limits(MapMeta::new("f_ice", None, "test"), m, 2).unwrap()
+    }
+
+    #[test]
+    fn the_region_between_two_speeds_is_usable_up_to_the_interpolated_limit() {
+        // ṁ = 1e-4 + 2e-7·F + 3e-5·v, defined for F ≤ F_max(v) = 1000 N at v ≤ 5, 500 N at v = 6:
+        // a limit that falls with speed, as at full power.
+        let g = Grid::new(vec![
+            Axis::discrete("gear", "-", vec![1.0]).unwrap(),
+            Axis::regular("v_w", "m/s", 4.0, 1.0, 3).unwrap(),
+            Axis::regular("f_w", "N", 0.0, 250.0, 5).unwrap(),
+        ])
+        .unwrap();
+        let truth = |v: f64, f: f64| 1e-4 + 2e-7 * f + 3e-5 * v;
+        let mut m = GridMap::new(g, vec![OutputInfo::new("mdot_f", "kg/s")]).unwrap();
+        for iv in 0..3 {
+            for jf in 0..5 {
+                let (v, f) = (4.0 + iv as f64, 250.0 * jf as f64);
+                let max = if iv == 2 { 500.0 } else { 1000.0 };
+                m.set(0, &[0, iv, jf], if f <= max { truth(v, f) } else { f64::NAN })
+                    .unwrap();
+            }
+        }
+        let q = QuasiStaticMap::with_region_limits(MapMeta::new("f_ice", None, "test"), m, 2).unwrap();
+        let ice = IceMap::new(&q).unwrap();
+        // the limit is interpolated, not the smaller of the two speeds' limits
+        assert_eq!(ice.ice_force_limits_n(1, 5.5), Some((0.0, 750.0)));
+        assert_eq!(ice.ice_force_limits_n(1, 5.0), Some((0.0, 1000.0)));
+        // a linear map is reproduced exactly in the band multilinear interpolation cannot reach
+        for (v, f) in [
+            (5.5, 700.0),
+            (5.5, 750.0),
+            (5.2, 900.0),
+            (5.9, 520.0),
+            (5.5, 300.0),
+            (4.3, 1000.0),
+        ] {
+            let y = ice.fuel_kg_s(1, v, f);
+            assert!((y - truth(v, f)).abs() < 1e-15, "v {v} F {f}: {y} vs {}", truth(v, f));
+        }
+        assert!(
+            q.map.interp(0, &[1.0, 5.5, 700.0]).is_none(),
+            "plain interpolation has a NaN corner here"
+        );
+        // beyond the interpolated limit: outside
+        assert!(ice.fuel_kg_s(1, 5.5, 760.0).is_nan());
+        assert!(ice.fuel_kg_s(1, 6.0, 750.0).is_nan());
     }
 
     #[test]

@@ -263,12 +263,17 @@ pub(crate) mod tests {
             nan > 0 && fin > nan,
             "holes and values both exercised: {nan} NaN, {fin} finite"
         );
-        // The hole at soc 0.5 (gear 1, v 1, F 1000) is NaN there and in both
-        // neighbouring cells, yet the breakpoints beside it stay defined.
-        assert!(em.soc_dot_per_s(1, 1.0, 1000.0, 0.5).is_nan());
-        assert!(em.soc_dot_per_s(1, 1.0, 1000.0, 0.42).is_nan());
-        assert!(em.soc_dot_per_s(1, 1.0, 1000.0, 0.35).is_finite());
-        assert!(em.soc_dot_per_s(1, 1.0, 1000.0, 0.8).is_finite());
+        // The hole inside the region at soc 0.35 (gear 1, v 2, F 0) is NaN there and in
+        // both neighbouring cells, yet the breakpoints beside it stay defined.
+        assert!(em.soc_dot_per_s(1, 2.0, 0.0, 0.35).is_nan());
+        assert!(em.soc_dot_per_s(1, 2.0, 0.0, 0.27).is_nan());
+        assert!(em.soc_dot_per_s(1, 2.0, 0.0, 0.42).is_nan());
+        assert!(em.soc_dot_per_s(1, 2.0, 0.0, 0.2).is_finite());
+        assert!(em.soc_dot_per_s(1, 2.0, 0.0, 0.5).is_finite());
+        // The hole at the top force (gear 1, v 1, F 1000, soc 0.5) takes that force out of
+        // the limits (they hold at every soc), so it is outside at any soc.
+        assert_eq!(em.em_force_limits_n(1, 1.0, 0.4).map(|l| l.1), Some(500.0));
+        assert!(em.soc_dot_per_s(1, 1.0, 1000.0, 0.35).is_nan());
     }
 
     #[test]

@@ -7,6 +7,7 @@ use super::grid::MapKind;
 use crate::cycle::DriveCycle;
 use crate::map::QuasiStaticMap;
 use crate::model::{BoundModel, Role};
+use crate::quasistatic::{EmMap, FuelMap, IceMap, SocMap};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -114,23 +115,36 @@ pub fn validate_map(
     let run = run_single_source(m, kind, cycle, dt_s, soc_hold)?;
     let n = run.time_s.len();
     let output = map.map.outputs().first().map(|o| o.name.clone()).unwrap_or_default();
-    let dims = map.map.grid().ndim();
+    // The replay goes through the same quasi-static model the optimizer uses.
+    let (ice, em) = match kind {
+        MapKind::Ice => (Some(IceMap::new(map)?), None),
+        MapKind::Em => (None, Some(EmMap::new(map)?)),
+    };
     let mut clamped = 0;
     let mut quasi_static = Vec::with_capacity(n);
     for i in 0..n {
         // A car at rest may read a hair below 0 m/s; the map starts at 0.
-        let (g, v, f) = (run.gear[i], run.v_w_mps[i].max(0.0), run.f_w_n[i]);
+        let (g, v, f, soc) = (run.gear[i], run.v_w_mps[i].max(0.0), run.f_w_n[i], run.soc[i]);
+        let gear = if g >= 0.0 { g as u32 } else { u32::MAX };
         // Quasi-static replay (eq. 4, 6): the source takes F_w within its limits,
         // the brakes (or the transient) the rest.
+        let limits = match (&ice, &em) {
+            (Some(ice), _) => ice.ice_force_limits_n(gear, v),
+            (_, Some(em)) => em.em_force_limits_n(gear, v, soc),
+            _ => None,
+        };
         let mut f_src = f;
-        if let Some((lo, hi)) = map.limits.as_ref().and_then(|l| l.limits_at_conservative(&[g, v])) {
+        if let Some((lo, hi)) = limits {
             if f < lo || f > hi {
                 clamped += 1;
                 f_src = f.clamp(lo, hi);
             }
         }
-        let x = [g, v, f_src, run.soc[i]];
-        quasi_static.push(map.map.interp(0, &x[..dims.min(4)]).unwrap_or(f64::NAN));
+        quasi_static.push(match (&ice, &em) {
+            (Some(ice), _) => ice.fuel_kg_s(gear, v, f_src),
+            (_, Some(em)) => em.soc_dot_per_s(gear, v, f_src, soc),
+            _ => f64::NAN,
+        });
     }
     let used = quasi_static.iter().filter(|q| q.is_finite()).count();
     let trace = ValidationTrace {
