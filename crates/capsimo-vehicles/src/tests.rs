@@ -381,8 +381,18 @@ fn small_overrun_loads_settle_engine_alone() {
     assert!(f_hi - f_lo < 1e-3 * f_hi, "fuel flow not steady: {f_lo}..{f_hi} kg/s");
 }
 
-/// NEDC at 0.1 s steps through the boundary; per sample: (gear, clutch state, fuel [kg/s], accel pedal, v [m/s]).
-fn nedc_trace(name: &str) -> Vec<(f64, f64, f64, f64, f64)> {
+/// One 0.1 s sample of an NEDC run.
+struct Sample {
+    gear: f64,
+    clutch: f64,
+    fuel_kg_s: f64,
+    pedal: f64,
+    v_mps: f64,
+    engine_rpm: f64,
+}
+
+/// NEDC at 0.1 s steps through the boundary.
+fn nedc_trace(name: &str) -> Vec<Sample> {
     let cycle = capsimo::cycle::DriveCycle::builtin("nedc").unwrap();
     let mut m = builtin(name, None).unwrap();
     let n = (cycle.duration_s() / 0.1) as usize;
@@ -391,13 +401,14 @@ fn nedc_trace(name: &str) -> Vec<(f64, f64, f64, f64, f64)> {
             set(m.as_mut(), "speed_ref", cycle.speed_at(k as f64 * 0.1));
             m.step(0.1).unwrap();
             let g = |s: &str| get(m.as_ref(), s);
-            (
-                g("gear"),
-                g("clutch_state"),
-                g("fuel_flow"),
-                g("accel_pedal"),
-                g("wheel_speed"),
-            )
+            Sample {
+                gear: g("gear"),
+                clutch: g("clutch_state"),
+                fuel_kg_s: g("fuel_flow"),
+                pedal: g("accel_pedal"),
+                v_mps: g("wheel_speed"),
+                engine_rpm: g("engine_speed") * 60.0 / std::f64::consts::TAU,
+            }
         })
         .collect()
 }
@@ -407,8 +418,8 @@ fn nedc_gear_use_follows_r83_practice() {
     let tr = nedc_trace("conventional");
     let mut shifts = Vec::new(); // (sample, from, to)
     for k in 1..tr.len() {
-        if tr[k].0 != tr[k - 1].0 {
-            shifts.push((k, tr[k - 1].0, tr[k].0));
+        if tr[k].gear != tr[k - 1].gear {
+            shifts.push((k, tr[k - 1].gear, tr[k].gear));
         }
     }
     // Into first only at a crawl with the clutch already open (car about to stop or launching),
@@ -416,17 +427,17 @@ fn nedc_gear_use_follows_r83_practice() {
     for &(k, from, to) in &shifts {
         if from == 2.0 && to == 1.0 {
             assert!(
-                tr[k].4 < 1.5 && tr[k - 1].1 == 0.0,
+                tr[k].v_mps < 1.5 && tr[k - 1].clutch == 0.0,
                 "2->1 at {} s, v = {} m/s",
                 k as f64 * 0.1,
-                tr[k].4
+                tr[k].v_mps
             );
         }
     }
     // No hunting: an upshift is not undone within 5 s while the driver is still on the pedal.
     for w in shifts.windows(2) {
         let ((k0, f0, t0), (k1, f1, t1)) = (w[0], w[1]);
-        let hunted = t0 > f0 && t1 < f1 && t1 == f0 && (k1 - k0) < 50 && tr[k1 - 1].3 > 0.0;
+        let hunted = t0 > f0 && t1 < f1 && t1 == f0 && (k1 - k0) < 50 && tr[k1 - 1].pedal > 0.0;
         assert!(
             !hunted,
             "{f0}->{t0} at {} s undone at {} s",
@@ -446,13 +457,13 @@ fn overrun_downshifts_do_not_blip_the_throttle() {
         let mut checked = 0;
         for k in 1..tr.len() {
             // a downshift with the pedal released: the clutch slips until the engine is pulled up
-            if tr[k].0 < tr[k - 1].0 && tr[k - 1].3 == 0.0 && tr[k].4 > 3.0 {
+            if tr[k].gear < tr[k - 1].gear && tr[k - 1].pedal == 0.0 && tr[k].v_mps > 3.0 {
                 let mut j = k;
-                while j < tr.len() && tr[j].1 == 1.0 {
+                while j < tr.len() && tr[j].clutch == 1.0 {
                     assert!(
-                        tr[j].2 <= idle_fuel_kg_s,
+                        tr[j].fuel_kg_s <= idle_fuel_kg_s,
                         "{name}: {} g/s at {} s",
-                        tr[j].2 * 1e3,
+                        tr[j].fuel_kg_s * 1e3,
                         j as f64 * 0.1
                     );
                     j += 1;
@@ -471,17 +482,11 @@ fn the_engine_does_not_bog_below_idle_when_coasting_to_a_stop() {
     // dragged toward 0.9·idle with the clutch closed, the idle controller fuels the engine
     // before the clutch opens (it fell to 470 rpm when it did not)
     let tr = nedc_trace("conventional");
-    let mut m = builtin("conventional", None).unwrap();
-    let cycle = capsimo::cycle::DriveCycle::builtin("nedc").unwrap();
-    let mut min_rpm = f64::MAX;
-    for (k, s) in tr.iter().enumerate() {
-        set(m.as_mut(), "speed_ref", cycle.speed_at((k + 1) as f64 * 0.1));
-        m.step(0.1).unwrap();
-        let coasting = s.3 == 0.0 && s.4 > 0.2 && k > 0 && s.4 < tr[k - 1].4;
-        if coasting {
-            min_rpm = min_rpm.min(get(m.as_ref(), "engine_speed") * 60.0 / std::f64::consts::TAU);
-        }
-    }
+    let min_rpm = tr
+        .windows(2)
+        .filter(|w| w[1].pedal == 0.0 && w[1].v_mps > 0.2 && w[1].v_mps < w[0].v_mps)
+        .map(|w| w[1].engine_rpm)
+        .fold(f64::MAX, f64::min);
     assert!(min_rpm > 0.85 * 800.0, "engine at {min_rpm} rpm while coasting");
 }
 

@@ -116,9 +116,9 @@ pub fn validate_map(
     let n = run.time_s.len();
     let output = map.map.outputs().first().map(|o| o.name.clone()).unwrap_or_default();
     // The replay goes through the same quasi-static model the optimizer uses.
-    let (ice, em) = match kind {
-        MapKind::Ice => (Some(IceMap::new(map)?), None),
-        MapKind::Em => (None, Some(EmMap::new(map)?)),
+    let model = match kind {
+        MapKind::Ice => Replay::Ice(IceMap::new(map)?),
+        MapKind::Em => Replay::Em(EmMap::new(map)?),
     };
     let mut clamped = 0;
     let mut quasi_static = Vec::with_capacity(n);
@@ -128,23 +128,14 @@ pub fn validate_map(
         let gear = if g >= 0.0 { g as u32 } else { u32::MAX };
         // Quasi-static replay (eq. 4, 6): the source takes F_w within its limits,
         // the brakes (or the transient) the rest.
-        let limits = match (&ice, &em) {
-            (Some(ice), _) => ice.ice_force_limits_n(gear, v),
-            (_, Some(em)) => em.em_force_limits_n(gear, v, soc),
-            _ => None,
-        };
         let mut f_src = f;
-        if let Some((lo, hi)) = limits {
+        if let Some((lo, hi)) = model.limits(gear, v, soc) {
             if f < lo || f > hi {
                 clamped += 1;
                 f_src = f.clamp(lo, hi);
             }
         }
-        quasi_static.push(match (&ice, &em) {
-            (Some(ice), _) => ice.fuel_kg_s(gear, v, f_src),
-            (_, Some(em)) => em.soc_dot_per_s(gear, v, f_src, soc),
-            _ => f64::NAN,
-        });
+        quasi_static.push(model.value(gear, v, f_src, soc));
     }
     let used = quasi_static.iter().filter(|q| q.is_finite()).count();
     let trace = ValidationTrace {
@@ -166,6 +157,28 @@ pub fn validate_map(
         clamped_samples: clamped,
         trace,
     })
+}
+
+/// The quasi-static model of one map, as the optimizer sees it.
+enum Replay<'a> {
+    Ice(IceMap<'a>),
+    Em(EmMap<'a>),
+}
+
+impl Replay<'_> {
+    fn limits(&self, gear: u32, v_mps: f64, soc: f64) -> Option<(f64, f64)> {
+        match self {
+            Replay::Ice(m) => m.ice_force_limits_n(gear, v_mps),
+            Replay::Em(m) => m.em_force_limits_n(gear, v_mps, soc),
+        }
+    }
+    /// ṁ_f [kg/s] or d soc/dt [1/s] with the source giving `f_n`.
+    fn value(&self, gear: u32, v_mps: f64, f_n: f64, soc: f64) -> f64 {
+        match self {
+            Replay::Ice(m) => m.fuel_kg_s(gear, v_mps, f_n),
+            Replay::Em(m) => m.soc_dot_per_s(gear, v_mps, f_n, soc),
+        }
+    }
 }
 
 /// The recorded signals of a single-source run.
