@@ -41,6 +41,9 @@ pub enum DpError {
     /// A combination of options the engine does not implement (the message says which).
     #[error("unsupported: {0}")]
     Unsupported(String),
+    /// The tables of the problem would not fit in memory (or their size overflows).
+    #[error("the DP needs {what}, which cannot be allocated")]
+    TooLarge { what: String },
     /// An error reported by the problem itself (e.g. a map lookup failed).
     #[error("problem error at stage {stage}: {message}")]
     Problem { stage: usize, message: String },

@@ -398,6 +398,19 @@ fn min_at(x: f64, cost: &[f64], dx: &[f64], next: &CostToGo1d) -> (f64, Option<u
     (best, arg)
 }
 
+/// A vector of `n` copies of `v`, or [`DpError::TooLarge`] when the allocator refuses it.
+fn filled<T: Clone>(n: usize, v: T, what: &str) -> Result<Vec<T>, DpError> {
+    let mut out = Vec::new();
+    out.try_reserve_exact(n).map_err(|_| DpError::TooLarge {
+        what: format!(
+            "{what} of {n} elements ({} bytes)",
+            n as f64 * std::mem::size_of::<T>() as f64
+        ),
+    })?;
+    out.resize(n, v);
+    Ok(out)
+}
+
 /// Backward recursion of a 1-D problem with the fast kernel, in the current rayon pool.
 ///
 /// Memory: `(N + 1) * nx` `f64` cost-to-go values and `N * nx` `u32` argmins.
@@ -436,8 +449,20 @@ pub fn backward_1d_observed<P: Problem1d>(
         },
         other => other,
     })?;
-    let mut j = vec![f64::INFINITY; (n_stages + 1) * nx];
-    let mut arg = vec![u32::MAX; n_stages * nx];
+    // Sizes checked before anything is allocated: an absurd grid is an error, not an abort.
+    let n_j = (n_stages + 1).checked_mul(nx);
+    let n_arg = n_stages.checked_mul(nx);
+    let n_tab = nx.checked_mul(nu);
+    let (Some(n_j), Some(n_arg), Some(_)) = (n_j, n_arg, n_tab) else {
+        return Err(DpError::TooLarge {
+            what: format!(
+                "{} stages × {nx} states × {nu} controls, whose element count overflows",
+                n_stages
+            ),
+        });
+    };
+    let mut j = filled(n_j, f64::INFINITY, "the cost-to-go table")?;
+    let mut arg = filled(n_arg, u32::MAX, "the policy table")?;
     j[n_stages * nx..].copy_from_slice(&j_n);
     let mut feasible = vec![b_n; n_stages + 1];
     let mut seen = vec![b_n; n_stages];

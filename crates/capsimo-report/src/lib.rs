@@ -178,11 +178,16 @@ impl Table {
     }
 }
 
-/// Writes bytes to `dir/name`, creating `dir`.
+/// Writes bytes to `dir/name`, creating `dir`, atomically (temporary file,
+/// flushed, renamed: see [`capsimo::io::write_atomic`]), so that a full disk or
+/// a crash never leaves a truncated file.
 pub fn write_file(dir: &Path, name: &str, bytes: &[u8]) -> Result<PathBuf> {
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let p = dir.join(name);
-    std::fs::write(&p, bytes).map_err(io(&p))?;
+    capsimo::io::write_atomic(&p, bytes).map_err(|e| match e {
+        capsimo::Error::Io { file, source } => ReportError::Io { path: file, source },
+        other => ReportError::Invalid(other.to_string()),
+    })?;
     Ok(p)
 }
 

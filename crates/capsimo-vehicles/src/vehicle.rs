@@ -248,6 +248,8 @@ enum Sig {
     FuelMass,
     Acc(usize),
     KineticEnergy,
+    SocMin,
+    SocMax,
 }
 
 /// A built-in vehicle model (conventional or parallel HEV).
@@ -1354,6 +1356,8 @@ impl Vehicle {
             Sig::FuelMass => x[FUEL] - x[FUEL_ADD],
             Sig::Acc(i) => x[i],
             Sig::KineticEnergy => self.kinetic(x, &st.d) - st.ke0,
+            Sig::SocMin => self.el.as_ref().map_or(f64::NAN, |el| el.soc_min),
+            Sig::SocMax => self.el.as_ref().map_or(f64::NAN, |el| el.soc_max),
         }
     }
 }
@@ -1489,6 +1493,22 @@ fn signal_table(hev: bool, soc0: f64) -> (Vec<SignalInfo>, Vec<Sig>) {
     if hev {
         add("soc", Output, "1", "battery state of charge", Sig::Soc, None);
         add("soc_dot", Output, "1/s", "d soc/dt without ν", Sig::SocDot, None);
+        add(
+            "soc_min",
+            Local,
+            "1",
+            "lowest usable soc of the pack",
+            Sig::SocMin,
+            None,
+        );
+        add(
+            "soc_max",
+            Local,
+            "1",
+            "highest usable soc of the pack",
+            Sig::SocMax,
+            None,
+        );
     }
     add("engine_speed", Local, "rad/s", "engine speed", Sig::EngineSpeed, None);
     add(
@@ -1645,6 +1665,8 @@ pub(crate) fn roles(hev: bool) -> Vec<Role> {
             Role::EmOn,
             Role::Soc,
             Role::SocDot,
+            Role::SocMin,
+            Role::SocMax,
         ]);
     }
     r

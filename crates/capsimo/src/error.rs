@@ -98,3 +98,44 @@ impl Error {
         }
     }
 }
+
+/// Longest stretch of user input quoted in a message [characters].
+pub const QUOTE_MAX_CHARS: usize = 40;
+
+/// User input as it may appear in a message: control characters escaped (a
+/// NUL shows as `\0`), and cut after [`QUOTE_MAX_CHARS`] characters with the
+/// full length said, so that a binary or huge file never floods the terminal.
+pub fn quote(s: &str) -> String {
+    let mut out = String::new();
+    for (n, c) in s.chars().enumerate() {
+        if n == QUOTE_MAX_CHARS {
+            out.push_str(&format!("… ({} bytes in all)", s.len()));
+            return out;
+        }
+        if c.is_control() {
+            out.extend(c.escape_debug());
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quotes_are_short_and_printable() {
+        assert_eq!(quote("speed_kmh"), "speed_kmh");
+        let nul = "\0".repeat(50_000_000);
+        let q = quote(&nul);
+        assert!(
+            q.len() < 200 && q.starts_with("\\0\\0") && q.ends_with("(50000000 bytes in all)"),
+            "{q}"
+        );
+        assert_eq!(quote("a\tb"), "a\\tb");
+        let long: String = "é".repeat(100);
+        assert_eq!(quote(&long).chars().filter(|&c| c == 'é').count(), QUOTE_MAX_CHARS);
+    }
+}

@@ -5,7 +5,10 @@
 #![forbid(unsafe_code)]
 
 pub mod error;
+pub mod estimate;
+pub mod io;
 pub mod model;
+pub mod plausible;
 pub mod study;
 
 pub use error::{Error, Result};

@@ -19,12 +19,23 @@ pub struct Study {
     pub simplify: SimplifySettings,
     #[serde(default)]
     pub optimize: OptimizeSettings,
+    /// Resource limits the up-front estimate checks the study against.
+    #[serde(default)]
+    pub limits: LimitSettings,
     /// Folder the study file was read from (not part of the file).
     #[serde(skip)]
     pub base_dir: PathBuf,
     /// Name of the file it was read from, for error messages.
     #[serde(skip)]
     pub origin: String,
+}
+
+/// `[limits]`: what a study may use; checked by [`crate::estimate`] before work starts.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LimitSettings {
+    /// Peak memory the study may use [GB = 1e9 bytes]; default: half of the machine's RAM.
+    pub memory_gb: Option<f64>,
 }
 
 /// `[study]`: name and drive cycle.
@@ -219,7 +230,7 @@ impl Study {
 
     /// Read a study file.
     pub fn load(path: &Path) -> Result<Study> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::io::read_text(path, "study file")?;
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
         Study::from_toml(&text, &path.display().to_string(), &base)
     }
@@ -272,6 +283,13 @@ impl Study {
                 return Err(self.err(f("name"), format!("'{}' is used twice", c.name)));
             }
             baselines += usize::from(c.baseline);
+            if c.powertrain == Powertrain::Combined {
+                return Err(self.err(
+                    f("powertrain"),
+                    "the combined (parallel-series) powertrain is not implemented in this version: \
+                     its maps (f_EM1, f_EM2, f_trn) and its DP do not exist yet; use conventional or parallel",
+                ));
+            }
             match (&c.model, &c.maps) {
                 (None, None) => return Err(self.err(f("model"), "give either `model` or `maps` (with `trace`)")),
                 (Some(_), Some(_)) => return Err(self.err(f("maps"), "give either `model` or `maps`, not both")),
@@ -303,6 +321,25 @@ impl Study {
         positive(self, "simplify.force_max_n", s.force_max_n)?;
         positive(self, "simplify.comm_step_s", s.comm_step_s)?;
         positive(self, "simplify.point_time_cap_s", s.point_time_cap_s)?;
+        if s.speed_max_mps > crate::plausible::MAX_SPEED_MPS {
+            return Err(self.err(
+                "simplify.speed_max_mps",
+                format!(
+                    "{} m/s is faster than sound in air ({} m/s), which no wheeled vehicle reaches",
+                    s.speed_max_mps,
+                    crate::plausible::MAX_SPEED_MPS
+                ),
+            ));
+        }
+        if s.force_max_n > crate::plausible::MAX_WHEEL_FORCE_N {
+            return Err(self.err(
+                "simplify.force_max_n",
+                format!(
+                    "{} N is beyond what tyres transmit on any road vehicle (±3 MN: μ = 1 × a 300 t road train × g)",
+                    s.force_max_n
+                ),
+            ));
+        }
         if s.speed_step_mps > s.speed_max_mps {
             return Err(self.err(
                 "simplify.speed_step_mps",
@@ -388,6 +425,14 @@ impl Study {
         if !(o.penalty.is_finite() && o.penalty >= 0.0) {
             return Err(self.err("optimize.penalty", "must be finite and ≥ 0"));
         }
+        if let Some(gb) = self.limits.memory_gb {
+            if !(gb.is_finite() && gb > 0.0) {
+                return Err(self.err(
+                    "limits.memory_gb",
+                    format!("must be a positive number of GB (got {gb})"),
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -415,7 +460,7 @@ fn split_toml_error(e: &toml::de::Error, text: &str) -> (String, String) {
             if key.is_empty() || key.contains('\n') {
                 format!("line {line}")
             } else {
-                format!("{key} (line {line})")
+                format!("{} (line {line})", crate::error::quote(key))
             }
         }
         None => "(file)".to_string(),
@@ -452,10 +497,27 @@ mod tests {
             ("[simplify.steady]\ntolerance = 2.0\n", "simplify.steady.tolerance"),
             ("[optimize]\ncriterion = \"nox\"\n", "optimize.criterion"),
             ("[simplify]\nsoc_levels = [0.6, 0.5]\n", "simplify.soc_levels[1]"),
+            ("[simplify]\nspeed_max_mps = 1e6\n", "simplify.speed_max_mps"),
+            ("[simplify]\nforce_max_n = 1e9\n", "simplify.force_max_n"),
+            ("[limits]\nmemory_gb = -1.0\n", "limits.memory_gb"),
         ] {
             let e = with(extra).unwrap_err().to_string();
             assert!(e.contains("t.toml") && e.contains(field), "{extra:?} -> {e}");
         }
+    }
+
+    /// Documented in the enum but not implemented: refused when the study is
+    /// read, not deep inside a run.
+    #[test]
+    fn the_combined_powertrain_is_refused_at_parse_time() {
+        let text = "[study]\nname = \"t\"\ncycle = \"nedc\"\n[[configurations]]\nname = \"c\"\npowertrain = \"combined\"\nmodel = \"builtin:parallel\"\n";
+        let e = Study::from_toml(text, "t.toml", Path::new("."))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("t.toml") && e.contains("configurations[0].powertrain") && e.contains("not implemented"),
+            "{e}"
+        );
     }
 
     #[test]

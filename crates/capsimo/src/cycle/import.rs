@@ -8,6 +8,8 @@
 use std::path::Path;
 
 use super::{DriveCycle, SpeedUnit};
+use crate::error::quote;
+use crate::plausible::MAX_SPEED_MPS;
 use crate::{Error, Result};
 
 /// Unit of a slope column.
@@ -63,7 +65,12 @@ fn column_kind(name: &str) -> std::result::Result<Column, String> {
             ))
         }
         "" => return Err("a column has an empty name".to_string()),
-        other => return Err(format!("unknown column '{other}' (accepted: {ACCEPTED})")),
+        other => {
+            return Err(format!(
+                "unknown column '{}' (accepted: {ACCEPTED})",
+                crate::error::quote(other)
+            ))
+        }
     })
 }
 
@@ -96,7 +103,10 @@ pub(super) fn parse(text: &str, file: &Path, units: Option<SpeedUnit>) -> Result
     if header.contains(';') && !header.contains(',') {
         return Err(err(
             header_line,
-            format!("columns must be separated by ',' (this header uses ';': '{header}')"),
+            format!(
+                "columns must be separated by ',' (this header uses ';': '{}')",
+                crate::error::quote(header)
+            ),
         ));
     }
 
@@ -115,7 +125,11 @@ pub(super) fn parse(text: &str, file: &Path, units: Option<SpeedUnit>) -> Result
         if duplicate {
             return Err(err(
                 header_line,
-                format!("column '{name}': a second {} column; give exactly one", kind_word(kind)),
+                format!(
+                    "column '{}': a second {} column; give exactly one",
+                    quote(name),
+                    kind_word(kind)
+                ),
             ));
         }
     }
@@ -179,11 +193,11 @@ pub(super) fn parse(text: &str, file: &Path, units: Option<SpeedUnit>) -> Result
             }
             let x: f64 = cell
                 .parse()
-                .map_err(|_| err(line_no, format!("column '{name}': '{cell}' is not a number")))?;
+                .map_err(|_| err(line_no, format!("column '{name}': '{}' is not a number", quote(cell))))?;
             if !x.is_finite() {
                 return Err(err(
                     line_no,
-                    format!("column '{name}': '{cell}' is not a finite number"),
+                    format!("column '{name}': '{}' is not a finite number", quote(cell)),
                 ));
             }
             Ok(x)
@@ -211,6 +225,17 @@ pub(super) fn parse(text: &str, file: &Path, units: Option<SpeedUnit>) -> Result
                 format!("column '{}': negative speed {v} {speed_unit}", names[speed_col]),
             ));
         }
+        let v_mps = v * mps_per_unit;
+        if v_mps > MAX_SPEED_MPS {
+            return Err(err(
+                line_no,
+                format!(
+                    "column '{}': speed {v} {speed_unit} ({v_mps:.4e} m/s) is faster than sound in air \
+                     ({MAX_SPEED_MPS} m/s), which no wheeled vehicle reaches; is the unit right?",
+                    names[speed_col]
+                ),
+            ));
+        }
         let a = match slope_col {
             Some((col, unit)) => unit
                 .to_rad(number(col)?)
@@ -219,7 +244,7 @@ pub(super) fn parse(text: &str, file: &Path, units: Option<SpeedUnit>) -> Result
         };
         time_s.push(t);
         // + 0.0 turns a "-0" into 0.
-        speed_mps.push(v * mps_per_unit + 0.0);
+        speed_mps.push(v_mps + 0.0);
         slope_rad.push(a);
         row_lines.push(line_no);
     }

@@ -113,7 +113,8 @@ pub const MAX_SLOPE_RAD: f64 = std::f64::consts::FRAC_PI_4;
 impl DriveCycle {
     /// Builds a cycle from its vectors and checks the invariants: at least two
     /// samples, equal lengths, finite strictly increasing times starting at 0 s,
-    /// finite speeds ≥ 0 m/s, finite slopes within ±[`MAX_SLOPE_RAD`].
+    /// finite speeds ≥ 0 m/s and below the speed of sound
+    /// ([`crate::plausible::MAX_SPEED_MPS`]), finite slopes within ±[`MAX_SLOPE_RAD`].
     /// An empty `slope_rad` means a flat road.
     pub fn new(name: impl Into<String>, time_s: Vec<f64>, speed_mps: Vec<f64>, slope_rad: Vec<f64>) -> Result<Self> {
         let slope_rad = if slope_rad.is_empty() {
@@ -173,6 +174,15 @@ impl DriveCycle {
             if !v.is_finite() || v < 0.0 {
                 return Err(bad(i, format!("speed {v} m/s is not a finite value >= 0")));
             }
+            if v > crate::plausible::MAX_SPEED_MPS {
+                return Err(bad(
+                    i,
+                    format!(
+                        "speed {v:e} m/s is faster than sound in air ({} m/s), which no wheeled vehicle reaches",
+                        crate::plausible::MAX_SPEED_MPS
+                    ),
+                ));
+            }
             if !a.is_finite() || a.abs() > MAX_SLOPE_RAD {
                 return Err(bad(i, format!("slope {a} rad is not finite or beyond ±45°")));
             }
@@ -203,7 +213,7 @@ impl DriveCycle {
     /// Reads a cycle from a CSV file (format: see [`DriveCycle::from_csv_str`]).
     /// The cycle is named after the file stem.
     pub fn from_csv_path(path: &Path, units: Option<SpeedUnit>) -> Result<DriveCycle> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::io::read_text(path, "drive cycle")?;
         import::parse(&text, path, units)
     }
 

@@ -8,8 +8,9 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 
-use super::native::{read_json, write_atomic, write_json};
+use super::native::{read_json, write_json};
 use super::set::{MapSet, QuasiStaticMap};
+use crate::io::write_atomic;
 use crate::model::ModelIdentity;
 use crate::{Error, Result};
 

@@ -7,8 +7,10 @@ use std::path::Path;
 
 use super::axis::Axis;
 use super::grid::{Grid, GridMap, OutputInfo};
-use super::native::write_atomic;
-use crate::{Error, Result};
+use super::set::names;
+use crate::error::quote;
+use crate::io::write_atomic_with;
+use crate::{plausible, Error, Result};
 
 /// Which columns of a long-format CSV are axes.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
@@ -80,14 +82,38 @@ pub fn write_csv_string(map: &GridMap) -> Result<String> {
     String::from_utf8(bytes).map_err(|e| Error::Other(format!("CSV is not UTF-8: {e}")))
 }
 
-/// Writes the map as long-format CSV to `path`.
+/// Writes the map as long-format CSV to `path` (atomically, streamed: a map of
+/// millions of points is never held as one string).
 pub fn write_csv(map: &GridMap, path: &Path) -> Result<()> {
-    write_atomic(path, write_csv_string(map)?.as_bytes())
+    let mut header = Vec::new();
+    for a in map.axes() {
+        header.push(header_cell("axis", a.name(), a.unit())?);
+    }
+    for o in map.outputs() {
+        header.push(header_cell("output", &o.name, &o.unit)?);
+    }
+    write_atomic_with(path, |out| {
+        let mut w = csv::WriterBuilder::new().from_writer(out);
+        w.write_record(&header)?;
+        let nd = map.axes().len();
+        let mut x = vec![0.0; nd];
+        let mut row: Vec<String> = Vec::with_capacity(nd + map.n_outputs());
+        for p in 0..map.grid().len() {
+            map.grid().coords(p, &mut x);
+            row.clear();
+            row.extend(x.iter().map(|&v| fmt_f64(v)));
+            if let Some(vals) = map.point_values(p) {
+                row.extend(vals.iter().map(|&v| fmt_f64(v)));
+            }
+            w.write_record(&row)?;
+        }
+        w.flush()
+    })
 }
 
 /// Reads a long-format CSV map file.
 pub fn read_csv(path: &Path, layout: &CsvLayout) -> Result<GridMap> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = crate::io::read_text(path, "map")?;
     read_csv_str(&text, path, layout)
 }
 
@@ -152,9 +178,19 @@ pub fn read_csv_str(text: &str, file: &Path, layout: &CsvLayout) -> Result<GridM
         if name.is_empty() {
             return Err(perr(header_line, format!("column {} has an empty name", i + 1)));
         }
-        if cols[..i].iter().any(|(n, _)| n == name) {
-            return Err(perr(header_line, format!("column name '{name}' appears twice")));
+        if name.chars().count() > crate::error::QUOTE_MAX_CHARS {
+            return Err(perr(
+                header_line,
+                format!("column {}: '{}' is not a column name", i + 1, quote(name)),
+            ));
         }
+        if cols[..i].iter().any(|(n, _)| n == name) {
+            return Err(perr(
+                header_line,
+                format!("column {}: name '{}' appears twice", i + 1, quote(name)),
+            ));
+        }
+        plausible::check_unit(name, &cols[i].1).map_err(|m| perr(header_line, format!("column {}: {m}", i + 1)))?;
     }
     for d in &layout.discrete {
         if !cols[..layout.n_axes].iter().any(|(n, _)| n == d) {
@@ -166,6 +202,9 @@ pub fn read_csv_str(text: &str, file: &Path, layout: &CsvLayout) -> Result<GridM
     }
     let nd = layout.n_axes;
     let n_out = n_cols - nd;
+    // Where the point check of plausible::check_point applies: speed and force axes.
+    let col_of = |n: &str| cols[..nd].iter().position(|(c, _)| c == n);
+    let (v_col, f_col) = (col_of(names::SPEED), col_of(names::FORCE));
     // Rows: axis coordinates and output values, with their line numbers.
     let mut coords: Vec<f64> = Vec::new();
     let mut values: Vec<f64> = Vec::new();
@@ -183,8 +222,17 @@ pub fn read_csv_str(text: &str, file: &Path, layout: &CsvLayout) -> Result<GridM
             let name = &cols[c].0;
             if c < nd {
                 match field.parse::<f64>() {
-                    Ok(v) if v.is_finite() => coords.push(v),
-                    _ => return Err(perr(line, format!("axis '{name}': '{field}' is not a finite number"))),
+                    Ok(v) if v.is_finite() => {
+                        plausible::check_value(name, v)
+                            .map_err(|m| perr(line, format!("column {} (axis '{name}'): {m}", c + 1)))?;
+                        coords.push(v)
+                    }
+                    _ => {
+                        return Err(perr(
+                            line,
+                            format!("axis '{name}': '{}' is not a finite number", quote(field)),
+                        ))
+                    }
                 }
             } else {
                 let v = match field {
@@ -192,11 +240,23 @@ pub fn read_csv_str(text: &str, file: &Path, layout: &CsvLayout) -> Result<GridM
                     s => match s.parse::<f64>() {
                         Ok(v) if v.is_finite() => v,
                         Ok(_) => {
-                            return Err(perr(line, format!("output '{name}': {field} is infinite")));
+                            return Err(perr(line, format!("output '{name}': {} is infinite", quote(field))));
                         }
-                        Err(_) => return Err(perr(line, format!("output '{name}': '{field}' is not a number"))),
+                        Err(_) => {
+                            return Err(perr(
+                                line,
+                                format!("output '{name}': '{}' is not a number", quote(field)),
+                            ))
+                        }
                     },
                 };
+                plausible::check_value(name, v)
+                    .map_err(|m| perr(line, format!("column {} (output '{name}'): {m}", c + 1)))?;
+                if let (Some(vc), Some(fc)) = (v_col, f_col) {
+                    let at = coords.len() - nd;
+                    plausible::check_point(coords[at + vc], coords[at + fc], name, v)
+                        .map_err(|m| perr(line, format!("column {} (output '{name}'): {m}", c + 1)))?;
+                }
                 values.push(v);
             }
         }
@@ -206,11 +266,44 @@ pub fn read_csv_str(text: &str, file: &Path, layout: &CsvLayout) -> Result<GridM
         return Err(perr(header_line, "no data rows".into()));
     }
     let wrap = |e: Error| perr(header_line, e.to_string());
-    let mut axes = Vec::with_capacity(nd);
-    for (d, (name, unit)) in cols[..nd].iter().enumerate() {
+    let mut uniques = Vec::with_capacity(nd);
+    for d in 0..nd {
         let mut u: Vec<f64> = coords.iter().skip(d).step_by(nd).copied().collect();
         u.sort_by(f64::total_cmp);
         u.dedup();
+        uniques.push(u);
+    }
+    // Every grid point needs its own row, so a grid larger than the rows can never be
+    // filled: find its first missing point from the rows alone, before allocating the
+    // grid (1,200 distinct values on each of 3 axes would be a 1.7e9-point grid from a
+    // 27 KB file).
+    let points = uniques.iter().try_fold(1u128, |a, u| a.checked_mul(u.len() as u128));
+    if points.is_none_or(|p| p > lines.len() as u128) {
+        let first_missing = first_missing_point(&uniques, &coords, nd);
+        let last = lines.last().copied().unwrap_or(header_line);
+        return Err(perr(
+            last,
+            format!(
+                "the rows do not fill the grid: {} rows for {} points ({}); first missing point {}",
+                lines.len(),
+                points.map_or("more than 2^128".to_string(), |p| p.to_string()),
+                cols[..nd]
+                    .iter()
+                    .zip(&uniques)
+                    .map(|((n, _), u)| format!("{} values of '{n}'", u.len()))
+                    .collect::<Vec<_>>()
+                    .join(" × "),
+                cols[..nd]
+                    .iter()
+                    .zip(&first_missing)
+                    .map(|((n, _), v)| format!("{n}={v}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        ));
+    }
+    let mut axes = Vec::with_capacity(nd);
+    for ((name, unit), u) in cols[..nd].iter().zip(uniques) {
         axes.push(Axis::new(name.clone(), unit.clone(), u, layout.discrete.contains(name)).map_err(wrap)?);
     }
     let grid = Grid::new(axes).map_err(wrap)?;
@@ -263,6 +356,37 @@ pub fn read_csv_str(text: &str, file: &Path, layout: &CsvLayout) -> Result<GridM
     GridMap::from_data(grid, outputs, data).map_err(wrap)
 }
 
+/// The first grid point (row-major over the sorted unique values) that no row
+/// gives, found from the rows' sorted point numbers, without the grid; only
+/// called when the grid has more points than there are rows, so one is missing.
+fn first_missing_point(uniques: &[Vec<f64>], coords: &[f64], nd: usize) -> Vec<f64> {
+    let mut strides = vec![1u128; nd];
+    for d in (0..nd.saturating_sub(1)).rev() {
+        strides[d] = strides[d + 1].saturating_mul(uniques[d + 1].len() as u128);
+    }
+    let mut idx: Vec<u128> = coords
+        .chunks_exact(nd)
+        .map(|x| {
+            (0..nd)
+                .map(|d| uniques[d].partition_point(|&v| v < x[d]) as u128 * strides[d])
+                .fold(0u128, u128::saturating_add)
+        })
+        .collect();
+    idx.sort_unstable();
+    idx.dedup();
+    let k = idx
+        .iter()
+        .enumerate()
+        .find(|&(i, &p)| p != i as u128)
+        .map_or(idx.len() as u128, |(i, _)| i as u128);
+    (0..nd)
+        .map(|d| {
+            let i = (k / strides[d]) % uniques[d].len().max(1) as u128;
+            uniques[d][i as usize]
+        })
+        .collect()
+}
+
 fn describe(grid: &Grid, x: &[f64]) -> String {
     grid.axes()
         .iter()
@@ -276,6 +400,7 @@ fn describe(grid: &Grid, x: &[f64]) -> String {
 mod tests {
     use super::*;
     use crate::map::native::tests::{assert_bit_identical, awkward_map};
+    use crate::map::QuasiStaticMap;
 
     fn layout() -> CsvLayout {
         CsvLayout {
@@ -284,12 +409,25 @@ mod tests {
         }
     }
 
+    /// The awkward map with outputs capsimo does not know by name, so that its
+    /// deliberately implausible values (huge, negative) pass the physics checks.
+    fn awkward_unnamed() -> QuasiStaticMap {
+        let mut q = awkward_map();
+        q.map = GridMap::from_data(
+            q.map.grid().clone(),
+            vec![OutputInfo::new("y", "kg/s"), OutputInfo::new("nox", "kg/s")],
+            q.map.data().to_vec(),
+        )
+        .unwrap();
+        q
+    }
+
     #[test]
     fn csv_round_trip_is_bit_exact() {
-        let q = awkward_map();
+        let q = awkward_unnamed();
         let text = write_csv_string(&q.map).unwrap();
         assert!(
-            text.starts_with("gear_-,v_w_m/s,f_w_N,mdot_f_kg/s,nox_kg/s\n"),
+            text.starts_with("gear_-,v_w_m/s,f_w_N,y_kg/s,nox_kg/s\n"),
             "{}",
             &text[..60]
         );
@@ -394,6 +532,49 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("'gear'"), "{e}");
+    }
+
+    /// 1,200 rows with 1,200 distinct values on each of 3 axes span 1.7e9 points:
+    /// refused from the rows alone, before a 27 GB grid is allocated.
+    #[test]
+    fn a_grid_larger_than_its_rows_is_refused_before_allocating() {
+        let mut text = String::from("a_-,b_-,c_-,y_-\n");
+        for i in 0..1200 {
+            text.push_str(&format!("{i},{},{},1\n", 2 * i, 3 * i));
+        }
+        let layout = CsvLayout {
+            n_axes: 3,
+            discrete: vec![],
+        };
+        let t0 = std::time::Instant::now();
+        let e = read_csv_str(&text, Path::new("big.csv"), &layout)
+            .unwrap_err()
+            .to_string();
+        assert!(t0.elapsed().as_secs_f64() < 1.0, "{:?}", t0.elapsed());
+        assert!(
+            e.starts_with("big.csv:1201:") && e.contains("1200 rows for 1728000000 points"),
+            "{e}"
+        );
+        // Row 0 is (0, 0, 0); the next grid point, (0, 0, 3), has no row.
+        assert!(e.contains("first missing point a=0, b=0, c=3"), "{e}");
+    }
+
+    #[test]
+    fn known_quantities_are_checked_with_line_and_column() {
+        let e = err("gear_-,v_w_km/h,mdot_f_kg/s\n1,0,0.1\n");
+        assert!(
+            e.starts_with("maps/ice.csv:1:") && e.contains("column 2") && e.contains("km/h"),
+            "{e}"
+        );
+        let e = err("gear_-,v_w_m/s,mdot_f_kg/s\n1,0,0.1\n1,1,1e30\n");
+        assert!(
+            e.starts_with("maps/ice.csv:3:") && e.contains("column 3") && e.contains("plausible"),
+            "{e}"
+        );
+        let e = err("gear_-,v_w_m/s,mdot_f_kg/s\n1,0,-0.1\n");
+        assert!(e.starts_with("maps/ice.csv:2:") && e.contains("mdot_f"), "{e}");
+        let e = err("gear_-,v_w_m/s,mdot_f_kg/s\n1,0,0.1\n1,1e4,0.1\n");
+        assert!(e.starts_with("maps/ice.csv:3:") && e.contains("v_w"), "{e}");
     }
 
     #[test]

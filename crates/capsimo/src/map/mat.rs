@@ -9,9 +9,9 @@ use std::collections::BTreeMap;
 use std::io::Read;
 use std::path::Path;
 
-use super::native::write_atomic;
 use super::set::QuasiStaticMap;
 use super::vars::{from_vars, reorder, to_vars, Var};
+use crate::io::write_atomic;
 use crate::{Error, Result};
 
 // Data types (miXXX) of the MAT-file format.
@@ -68,7 +68,7 @@ pub fn write_mat(q: &QuasiStaticMap, path: &Path) -> Result<()> {
 
 /// Reads a map from a MAT-file written by [`write_mat`] (or re-saved by MATLAB).
 pub fn read_mat(path: &Path) -> Result<QuasiStaticMap> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::io::read_bytes(path, "map")?;
     read_mat_bytes(&bytes, path)
 }
 
@@ -275,10 +275,20 @@ fn parse_elements(
                 }
             }
             MI_COMPRESSED if allow_compressed => {
+                // Inflate at most what a map can hold (MAX_POINTS values of 8 bytes
+                // plus headers), not whatever a forged stream expands to.
+                let cap = 8 * crate::map::MAX_POINTS as u64 + (1 << 16);
                 let mut inflated = Vec::new();
                 flate2::read::ZlibDecoder::new(el.data)
+                    .take(cap + 1)
                     .read_to_end(&mut inflated)
                     .map_err(|e| format!("compressed element at byte {}: {e}", el.at))?;
+                if inflated.len() as u64 > cap {
+                    return Err(format!(
+                        "compressed element at byte {} inflates to more than {cap} bytes, more than any map holds",
+                        el.at
+                    ));
+                }
                 let mut inner = Cursor {
                     buf: &inflated,
                     pos: 0,

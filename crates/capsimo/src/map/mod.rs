@@ -50,6 +50,7 @@ mod mat;
 mod native;
 mod npz;
 mod set;
+mod study_io;
 mod vars;
 
 pub use axis::{Axis, DISCRETE_MATCH_RTOL};
@@ -61,3 +62,4 @@ pub use mat::{read_mat, read_mat_bytes, write_mat, write_mat_bytes};
 pub use native::{from_json_str, read_json, to_json_string, write_json, NATIVE_FORMAT, NATIVE_VERSION};
 pub use npz::{read_npz, read_npz_bytes, write_npz, write_npz_bytes};
 pub use set::{names, MapMeta, MapSet, Provenance, QuasiStaticMap};
+pub use study_io::read_for_study;

@@ -40,6 +40,11 @@ struct OutputRepr {
 
 /// Serializes a map to the native JSON text.
 pub fn to_json_string(map: &QuasiStaticMap) -> Result<String> {
+    serde_json::to_string(&repr_of(map))
+        .map_err(|e| Error::Other(format!("cannot serialize map '{}': {e}", map.meta.kind)))
+}
+
+fn repr_of(map: &QuasiStaticMap) -> FileRepr {
     let n = map.map.n_outputs();
     let outputs = map
         .map
@@ -56,15 +61,14 @@ pub fn to_json_string(map: &QuasiStaticMap) -> Result<String> {
                 .collect(),
         })
         .collect();
-    let repr = FileRepr {
+    FileRepr {
         format: NATIVE_FORMAT.to_string(),
         version: NATIVE_VERSION,
         meta: map.meta.clone(),
         axes: map.map.axes().to_vec(),
         outputs,
         limits: map.limits.clone(),
-    };
-    serde_json::to_string(&repr).map_err(|e| Error::Other(format!("cannot serialize map '{}': {e}", map.meta.kind)))
+    }
 }
 
 /// Parses the native JSON text; `file` names the source in errors.
@@ -122,23 +126,14 @@ pub fn from_json_str(text: &str, file: &Path) -> Result<QuasiStaticMap> {
 /// Writes a map as native JSON to `path` (via a temporary file and rename, so
 /// a crash never leaves a half-written map where a reader would find it).
 pub fn write_json(map: &QuasiStaticMap, path: &Path) -> Result<()> {
-    let text = to_json_string(map)?;
-    write_atomic(path, text.as_bytes())
+    let repr = repr_of(map);
+    crate::io::write_atomic_with(path, |w| serde_json::to_writer(w, &repr).map_err(std::io::Error::from))
 }
 
 /// Reads a native JSON map file.
 pub fn read_json(path: &Path) -> Result<QuasiStaticMap> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = crate::io::read_text(path, "map")?;
     from_json_str(&text, path)
-}
-
-/// Writes `bytes` to `path` through `path.tmp` + rename.
-pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = std::path::PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).map_err(|e| Error::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
 }
 
 #[cfg(test)]

@@ -7,12 +7,16 @@ use std::collections::BTreeMap;
 use std::io::{Read, Write};
 use std::path::Path;
 
-use super::native::write_atomic;
 use super::set::QuasiStaticMap;
 use super::vars::{from_vars, reorder, to_vars, Var};
+use crate::io::write_atomic;
 use crate::{Error, Result};
 
 const NPY_MAGIC: &[u8] = b"\x93NUMPY";
+
+/// Largest `.npy` member read [bytes]: a header of up to 64 KiB plus
+/// [`crate::map::MAX_POINTS`] values of 8 bytes.
+const MAX_MEMBER_BYTES: u64 = (1 << 16) + 8 * crate::map::MAX_POINTS as u64;
 
 /// Encodes a map as `.npz` (deflate-compressed members, fixed timestamps so
 /// equal maps give equal bytes).
@@ -38,7 +42,7 @@ pub fn write_npz(q: &QuasiStaticMap, path: &Path) -> Result<()> {
 
 /// Reads a map from an `.npz` written by [`write_npz`] (or by NumPy with the same variables).
 pub fn read_npz(path: &Path) -> Result<QuasiStaticMap> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::io::read_bytes(path, "map")?;
     read_npz_bytes(&bytes, path)
 }
 
@@ -58,9 +62,20 @@ pub fn read_npz_bytes(bytes: &[u8], file: &Path) -> Result<QuasiStaticMap> {
         let Some(name) = member.strip_suffix(".npy") else {
             continue;
         };
+        // A member inflates to at most the largest array a map can hold (its
+        // header and MAX_POINTS 8-byte values); stop reading past that instead
+        // of inflating a forged or corrupt member until memory runs out.
+        let cap = MAX_MEMBER_BYTES;
         let mut buf = Vec::new();
-        f.read_to_end(&mut buf)
+        (&mut f)
+            .take(cap + 1)
+            .read_to_end(&mut buf)
             .map_err(|e| err(format!("member '{member}': {e}")))?;
+        if buf.len() as u64 > cap {
+            return Err(err(format!(
+                "member '{member}' inflates to more than {cap} bytes, more than any map array can hold"
+            )));
+        }
         let var = parse_npy(&buf).map_err(|m| err(format!("member '{member}': {m}")))?;
         vars.insert(name.to_string(), var);
     }
@@ -180,15 +195,28 @@ fn parse_npy(b: &[u8]) -> std::result::Result<Var, String> {
     let numel = shape
         .iter()
         .try_fold(1usize, |a, &d| a.checked_mul(d))
-        .ok_or_else(|| format!("shape {shape_s} overflows"))?;
+        .filter(|&n| n <= crate::map::MAX_POINTS)
+        .ok_or_else(|| {
+            format!(
+                "shape {} has more than {} elements, more than any map holds",
+                crate::error::quote(shape_s),
+                crate::map::MAX_POINTS
+            )
+        })?;
     let payload = &b[hend..];
     if descr.starts_with('>') {
-        return Err(format!("big-endian dtype {descr} is not supported"));
+        return Err(format!(
+            "big-endian dtype {} is not supported",
+            crate::error::quote(descr)
+        ));
     }
     let kind = descr.trim_start_matches(['<', '|', '=']);
     if let Some(w) = kind.strip_prefix('U') {
-        let width: usize = w.parse().map_err(|_| format!("bad unicode dtype {descr}"))?;
-        if payload.len() != numel * width * 4 {
+        let width: usize = w
+            .parse()
+            .map_err(|_| format!("bad unicode dtype {}", crate::error::quote(descr)))?;
+        let needed = numel.checked_mul(width).and_then(|n| n.checked_mul(4));
+        if needed != Some(payload.len()) {
             return Err(format!(
                 "{} data bytes for {numel} strings of width {width}",
                 payload.len()
@@ -216,13 +244,15 @@ fn parse_npy(b: &[u8]) -> std::result::Result<Var, String> {
         "f4" | "i4" | "u4" => 4,
         "i2" | "u2" => 2,
         "i1" | "u1" | "b1" => 1,
-        _ => return Err(format!("dtype {descr} is not supported")),
+        _ => return Err(format!("dtype {} is not supported", crate::error::quote(descr))),
     };
-    if payload.len() != numel * size {
+    // numel ≤ MAX_POINTS and size ≤ 8, so the product cannot overflow; checked all the same.
+    let needed = numel.checked_mul(size);
+    if needed != Some(payload.len()) {
         return Err(format!(
             "{} data bytes for shape {shape:?} of {descr} (needs {})",
             payload.len(),
-            numel * size
+            needed.map_or("more than usize::MAX".to_string(), |n| n.to_string())
         ));
     }
     let data: Vec<f64> = payload

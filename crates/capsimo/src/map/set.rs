@@ -163,6 +163,57 @@ impl QuasiStaticMap {
         }
         Ok(())
     }
+
+    /// Checks units and values of the axes and outputs capsimo knows by name
+    /// against their physical bounds ([`crate::plausible`]): a wheel speed in
+    /// km/h, a fuel flow in g/s or of 1e30 kg/s, a negative fuel flow, a fuel
+    /// power below the wheel power, a soc in percent are refused, with the
+    /// column and the grid point named. The format readers read any values
+    /// (they are tested bit-exact on awkward ones); a map that is to be used
+    /// for a study goes through this check ([`crate::map::read_for_study`]).
+    pub fn check_plausible(&self) -> Result<()> {
+        use crate::plausible::{check_point, check_unit, check_value};
+        let kind = &self.meta.kind;
+        let bad = |what: String, m: String| Error::config("map", format!("{kind}.{what}"), m);
+        let map = &self.map;
+        for a in map.axes() {
+            check_unit(a.name(), a.unit()).map_err(|m| bad(a.name().to_string(), m))?;
+            for &v in a.values() {
+                check_value(a.name(), v).map_err(|m| bad(a.name().to_string(), m))?;
+            }
+        }
+        for o in map.outputs() {
+            check_unit(&o.name, &o.unit).map_err(|m| bad(o.name.clone(), m))?;
+        }
+        let axis = |n: &str| map.axes().iter().position(|a| a.name() == n);
+        let (vi, fi) = (axis(names::SPEED), axis(names::FORCE));
+        let nd = map.axes().len();
+        let mut x = vec![0.0; nd];
+        for p in 0..map.grid().len() {
+            let Some(vals) = map.point_values(p) else { continue };
+            if vals.iter().all(|y| y.is_nan()) {
+                continue;
+            }
+            map.grid().coords(p, &mut x);
+            let at = |m: String, o: &str| {
+                let point = map
+                    .axes()
+                    .iter()
+                    .zip(&x)
+                    .map(|(a, v)| format!("{}={v}", a.name()))
+                    .collect::<Vec<_>>()
+                    .join(", ");
+                bad(o.to_string(), format!("at {point}: {m}"))
+            };
+            for (o, &y) in map.outputs().iter().zip(vals) {
+                check_value(&o.name, y).map_err(|m| at(m, &o.name))?;
+                if let (Some(vi), Some(fi)) = (vi, fi) {
+                    check_point(x[vi], x[fi], &o.name, y).map_err(|m| at(m, &o.name))?;
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The lookup tables of one powertrain, keyed by kind (`f_ice`, `f_em`, …).

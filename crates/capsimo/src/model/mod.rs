@@ -10,7 +10,9 @@ mod signal;
 mod spec;
 
 pub use bound::BoundModel;
-pub use requirements::{check_requirements, Powertrain, Requirement, RequirementReport, RequirementStatus};
+pub use requirements::{
+    check_requirements, check_soc_window, Powertrain, Requirement, RequirementReport, RequirementStatus,
+};
 pub use role::Role;
 pub use signal::{Causality, SignalInfo};
 pub use spec::{Binding, InterfaceSpec};

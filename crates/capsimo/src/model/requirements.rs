@@ -187,6 +187,45 @@ pub fn check_requirements(
     }
 }
 
+/// Checks a study's soc window (and explicit f_EM soc levels) against the
+/// pack's usable window when the model tells it through the roles `soc_min`
+/// and `soc_max`: outside it the model's own protection acts (the controller
+/// stops charging or discharging, the pack's limits bind), so maps and an
+/// optimum there describe no pack the model has. The error names the study
+/// field (`optimize.soc_min`, `optimize.soc_max` or `simplify.soc_levels`).
+pub fn check_soc_window(model: &super::BoundModel, window: (f64, f64), levels: &[f64]) -> crate::Result<()> {
+    if !(model.has(Role::SocMin) && model.has(Role::SocMax)) {
+        return Ok(());
+    }
+    let (lo, hi) = (model.get(Role::SocMin)?, model.get(Role::SocMax)?);
+    if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+        return Ok(());
+    }
+    let bad = |field: &str, what: String| {
+        crate::Error::config(
+            "study",
+            field,
+            format!(
+                "{what} lies outside the usable window [{lo}, {hi}] of the pack of model '{}' (roles soc_min, soc_max); \
+                 choose a soc window inside it",
+                model.name()
+            ),
+        )
+    };
+    // A relative tolerance of 1e-9: a window given as the pack's own bounds passes.
+    let tol = 1e-9;
+    if window.0 < lo - tol {
+        return Err(bad("optimize.soc_min", format!("soc_min = {}", window.0)));
+    }
+    if window.1 > hi + tol {
+        return Err(bad("optimize.soc_max", format!("soc_max = {}", window.1)));
+    }
+    if let Some(x) = levels.iter().find(|&&x| x < lo - tol || x > hi + tol) {
+        return Err(bad("simplify.soc_levels", format!("the soc level {x}")));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

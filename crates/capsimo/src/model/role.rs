@@ -82,11 +82,16 @@ pub enum Role {
     SplitEmForce,
     /// Initial state of charge used at reset [1] (parameter).
     SocInitial,
+    // -- the battery's usable window (read, to check a study's soc window against it)
+    /// Lowest soc the pack may be used down to [1].
+    SocMin,
+    /// Highest soc the pack may be charged to [1].
+    SocMax,
 }
 
 impl Role {
     /// Every role, in a stable order.
-    pub const ALL: [Role; 31] = [
+    pub const ALL: [Role; 33] = [
         Role::GearRequest,
         Role::IceEnable,
         Role::EmEnable,
@@ -118,6 +123,8 @@ impl Role {
         Role::SplitCommandEnable,
         Role::SplitEmForce,
         Role::SocInitial,
+        Role::SocMin,
+        Role::SocMax,
     ];
 
     /// Position in [`Role::ALL`].
@@ -159,6 +166,8 @@ impl Role {
             Role::SplitCommandEnable => "split_command_enable",
             Role::SplitEmForce => "split_em_force",
             Role::SocInitial => "soc_initial",
+            Role::SocMin => "soc_min",
+            Role::SocMax => "soc_max",
         }
     }
 
@@ -201,6 +210,8 @@ impl Role {
             Role::SplitCommandEnable => "power-split command enable",
             Role::SplitEmForce => "power-split command: EM force at the wheels [N]",
             Role::SocInitial => "initial state of charge [1]",
+            Role::SocMin => "lowest usable soc of the pack [1]",
+            Role::SocMax => "highest usable soc of the pack [1]",
         }
     }
 
@@ -223,6 +234,8 @@ impl Role {
                 | Role::WheelSpeed
                 | Role::WheelForce
                 | Role::ShaftTorque
+                | Role::SocMin
+                | Role::SocMax
         )
     }
 

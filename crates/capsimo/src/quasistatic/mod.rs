@@ -141,8 +141,26 @@ pub fn stages_from_trace(trace: &Trace, dt_s: f64) -> Result<Vec<Stage>> {
     }
     let t0 = trace.time_s[0];
     let t_end = trace.time_s[trace.len() - 1];
-    let n = ((t_end - t0) / dt_s - 1e-9).ceil().max(1.0) as usize;
-    let mut out = Vec::with_capacity(n);
+    // The stage count in f64 first, so an absurd trace or step is an error, not an abort.
+    let n_f = ((t_end - t0) / dt_s - 1e-9).ceil().max(1.0);
+    let too_many = || {
+        Error::config(
+            "study",
+            "optimize.dt_s",
+            format!(
+                "{dt_s} s steps over the {} s of trace '{}' make {n_f:e} stages, which cannot be allocated",
+                t_end - t0,
+                trace.name
+            ),
+        )
+    };
+    let bytes = n_f * std::mem::size_of::<Stage>() as f64;
+    if bytes.is_nan() || bytes > isize::MAX as f64 {
+        return Err(too_many());
+    }
+    let n = n_f as usize;
+    let mut out = Vec::new();
+    out.try_reserve_exact(n).map_err(|_| too_many())?;
     for k in 0..n {
         let a = t0 + k as f64 * dt_s;
         let b = (a + dt_s).min(t_end);

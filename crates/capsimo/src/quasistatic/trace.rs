@@ -69,6 +69,16 @@ impl Trace {
             if !f.is_finite() {
                 return Err(bad(i, format!("F_w_n = {f} at t = {t} s is not finite")));
             }
+            for (col, x) in [
+                ("v_w_mps", Some(v)),
+                ("F_w_n", Some(f)),
+                ("fuel_kg_s", self.fuel_kg_s.as_ref().map(|s| s[i])),
+                ("soc", self.soc.as_ref().map(|s| s[i])),
+            ] {
+                if let Some(x) = x {
+                    check_sample(col, x).map_err(|m| bad(i, format!("{col} at t = {t} s: {m}")))?;
+                }
+            }
             if let Some(x) = self.fuel_kg_s.as_ref().map(|s| s[i]) {
                 if !x.is_finite() {
                     return Err(bad(i, format!("fuel_kg_s = {x} at t = {t} s is not finite")));
@@ -113,7 +123,7 @@ impl Trace {
 
     /// Reads a trace CSV file (see [`Trace::from_csv_str`]).
     pub fn from_csv_path(path: &Path) -> Result<Trace> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::io::read_text(path, "trace")?;
         Trace::from_csv_str(&text, &path.display().to_string())
     }
 
@@ -144,11 +154,15 @@ impl Trace {
                 .ok_or_else(|| {
                     perr(
                         1,
-                        format!("unknown column '{h}' (expected {})", TRACE_COLUMNS.join(", ")),
+                        format!(
+                            "unknown column '{}' (expected {})",
+                            crate::error::quote(h),
+                            TRACE_COLUMNS.join(", ")
+                        ),
                     )
                 })?;
             if col[k] != usize::MAX {
-                return Err(perr(1, format!("column '{h}' appears twice")));
+                return Err(perr(1, format!("column '{}' appears twice", crate::error::quote(h))));
             }
             col[k] = i;
         }
@@ -171,8 +185,19 @@ impl Trace {
             let line = rec.position().map_or(0, |p| p.line() as usize);
             let num = |k: usize| -> Result<f64> {
                 let s = rec.get(col[k]).unwrap_or("");
-                s.parse::<f64>()
-                    .map_err(|_| perr(line, format!("column {}: '{s}' is not a number", TRACE_COLUMNS[k])))
+                let x = s.parse::<f64>().map_err(|_| {
+                    perr(
+                        line,
+                        format!(
+                            "column {}: '{}' is not a number",
+                            TRACE_COLUMNS[k],
+                            crate::error::quote(s)
+                        ),
+                    )
+                })?;
+                check_sample(TRACE_COLUMNS[k], x)
+                    .map_err(|m| perr(line, format!("column {}: {m}", TRACE_COLUMNS[k])))?;
+                Ok(x)
             };
             tr.time_s.push(num(0)?);
             tr.v_w_mps.push(num(1)?);
@@ -219,6 +244,35 @@ impl Trace {
             s.push('\n');
         }
         s
+    }
+}
+
+/// Physical bounds of a trace sample (see [`crate::plausible`]); NaN and
+/// infinities are left to the finiteness checks.
+fn check_sample(column: &str, x: f64) -> std::result::Result<(), String> {
+    use crate::plausible::{MAX_FUEL_FLOW_KG_S, MAX_SPEED_MPS, MAX_WHEEL_FORCE_N};
+    if !x.is_finite() {
+        return Ok(());
+    }
+    let (lo, hi, why) = match column {
+        "v_w_mps" => (
+            0.0,
+            MAX_SPEED_MPS,
+            "a wheel speed ≥ 0 below the speed of sound, 343 m/s",
+        ),
+        "F_w_n" => (
+            -MAX_WHEEL_FORCE_N,
+            MAX_WHEEL_FORCE_N,
+            "a wheel force within ±3 MN (μ = 1 × a 300 t road train × g)",
+        ),
+        "fuel_kg_s" => (0.0, MAX_FUEL_FLOW_KG_S, "a fuel flow ≥ 0 and ≤ 1.0 kg/s"),
+        "soc" => (0.0, 1.0, "a state of charge as a fraction 0..1"),
+        _ => return Ok(()),
+    };
+    if (lo..=hi).contains(&x) {
+        Ok(())
+    } else {
+        Err(format!("{x:e} is not plausible: expected {why}"))
     }
 }
 

@@ -169,6 +169,9 @@ pub fn generate(job: &Job<'_>, observer: &dyn Observer) -> Result<SimplifyOutcom
         for &k in kinds {
             m.require(ChainRunner::required_roles(k), &format!("the {k} map"))?;
         }
+        if kinds.contains(&MapKind::Em) {
+            crate::model::check_soc_window(&m, job.soc_window, &job.settings.soc_levels)?;
+        }
     }
     let gears = resolve_gears(job)?;
     let threads = worker_count(job);
@@ -215,10 +218,16 @@ fn worker_count(job: &Job<'_>) -> usize {
 
 /// The gears to map: the study's list, or every gear the model engages when asked.
 fn resolve_gears(job: &Job<'_>) -> Result<Vec<u32>> {
-    if !job.settings.gears.is_empty() {
-        return Ok(job.settings.gears.clone());
+    model_gears(job.factory, job.settings)
+}
+
+/// The gears a map of this model covers: the settings' list, or every gear the
+/// model engages when asked for it (`gear_request` = k, up to gear 16).
+pub fn model_gears(factory: &dyn ModelFactory, settings: &SimplifySettings) -> Result<Vec<u32>> {
+    if !settings.gears.is_empty() {
+        return Ok(settings.gears.clone());
     }
-    let mut m = new_bound(job.factory)?;
+    let mut m = new_bound(factory)?;
     let mut gears = Vec::new();
     for k in 1..=MAX_GEAR_PROBE {
         m.reset()?;
@@ -229,7 +238,7 @@ fn resolve_gears(job: &Job<'_>) -> Result<Vec<u32>> {
             }
             break;
         }
-        m.step(job.settings.comm_step_s)?;
+        m.step(settings.comm_step_s)?;
         if m.get(Role::Gear)?.round() != f64::from(k) {
             break;
         }
@@ -387,6 +396,14 @@ fn generate_map(
                 ));
                 break;
             }
+        }
+        if grid.halved_len().is_none() {
+            observer.note(&format!(
+                "{kind}: fit {fit:.1} % < fit_lim {} %, but a halved grid would exceed {} points; keeping this grid",
+                job.settings.fit_lim_percent,
+                crate::map::MAX_POINTS
+            ));
+            break;
         }
         observer.note(&format!(
             "{kind}: fit {fit:.1} % < fit_lim {} %: halving the grid steps",

@@ -2,6 +2,7 @@
 //! from the study's settings, halved for refinement, and split into the
 //! independent chains that the workers simulate.
 
+use crate::map::MAX_POINTS;
 use crate::study::SimplifySettings;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
@@ -137,17 +138,58 @@ impl MapGrid {
                 ));
             }
         }
+        // Sizes in f64 first: an absurd step gives a huge number here, never a wrapped one.
+        let speeds = (s.speed_max_mps / s.speed_step_mps + 1e-9).floor() + 1.0;
+        let half_forces = (s.force_max_n / s.force_step_n + 1e-9).floor();
+        let points = gears.len() as f64 * speeds * (2.0 * half_forces + 1.0) * socs.len().max(1) as f64;
+        if points.is_nan() || points > MAX_POINTS as f64 {
+            let field = if s.speed_step_mps < s.force_step_n / 50.0 {
+                "speed_step_mps"
+            } else {
+                "force_step_n"
+            };
+            return Err(bad(
+                field,
+                format!(
+                    "the {kind} grid would have {points:.3e} points ({} gears × {speeds} speeds × {} forces{}), \
+                     more than a map can hold ({MAX_POINTS})",
+                    gears.len(),
+                    2.0 * half_forces + 1.0,
+                    if socs.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" × {} soc levels", socs.len())
+                    }
+                ),
+            ));
+        }
         Ok(MapGrid {
             kind,
             gears: gears.to_vec(),
             speed_step_mps: s.speed_step_mps,
-            speed_count: (s.speed_max_mps / s.speed_step_mps + 1e-9).floor() as usize + 1,
+            speed_count: speeds as usize,
             force_step_n: s.force_step_n,
-            force_half_count: (s.force_max_n / s.force_step_n + 1e-9).floor() as usize,
+            force_half_count: half_forces as usize,
             socs,
             tol_speed_step_mps: s.speed_step_mps,
             tol_force_step_n: s.force_step_n,
         })
+    }
+
+    /// Number of points of [`MapGrid::halved`], `None` when it would exceed
+    /// [`MAX_POINTS`] (checked before the refined grid is allocated).
+    pub fn halved_len(&self) -> Option<usize> {
+        let socs = if self.socs.is_empty() {
+            1
+        } else {
+            (2 * self.socs.len()).checked_sub(1)?
+        };
+        self.gears
+            .len()
+            .checked_mul(self.speed_count.checked_mul(2)?.checked_sub(1)?)?
+            .checked_mul(self.force_half_count.checked_mul(4)?.checked_add(1)?)?
+            .checked_mul(socs)
+            .filter(|&n| n <= MAX_POINTS)
     }
 
     /// The grid with every continuous step halved (paper Section 3.6.2): speed,
@@ -304,6 +346,24 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("gears"), "{e}");
+        // 1e-4 N steps: 4e8 forces per speed, refused before anything is allocated.
+        let mut s = settings();
+        s.force_max_n = 20_000.0;
+        s.force_step_n = 1e-4;
+        let e = MapGrid::from_settings(MapKind::Ice, &s, &[1, 2, 3, 4, 5], (0.4, 0.6))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("force_step_n") && e.contains("more than a map can hold"),
+            "{e}"
+        );
+        let g = MapGrid::from_settings(MapKind::Em, &settings(), &[1, 2], (0.4, 0.6)).unwrap();
+        assert_eq!(g.halved_len(), Some(g.halved().len()));
+        let huge = MapGrid {
+            force_half_count: usize::MAX / 2,
+            ..g
+        };
+        assert_eq!(huge.halved_len(), None);
         let e = MapGrid::from_settings(MapKind::Em, &settings(), &[1], (0.6, 0.4))
             .unwrap_err()
             .to_string();

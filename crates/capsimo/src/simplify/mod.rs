@@ -11,7 +11,7 @@ pub mod steady;
 pub mod testmodel;
 pub mod validate;
 
-pub use generate::{generate, Job, MapReport, RoundReport, SimplifyOutcome, SimplifyReport};
+pub use generate::{generate, model_gears, Job, MapReport, RoundReport, SimplifyOutcome, SimplifyReport};
 pub use grid::{MapGrid, MapKind};
 pub use progress::{Observer, Progress, Silent};
 pub use validate::{fit_percent, Validation, ValidationTrace};

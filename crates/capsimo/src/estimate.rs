@@ -1,0 +1,714 @@
+//! The up-front estimate of a study: before any work starts, how many grid
+//! points each map has (first round and after every refinement the study
+//! allows), how many seconds of model time the simplification and the cycle
+//! runs simulate, how large the DP's tables and policy are, the peak memory of
+//! it all and the wall time at measured rates. [`StudyEstimate::check`] refuses
+//! a study whose peak memory exceeds the limit (`limits.memory_gb`, default half
+//! of the machine's RAM) with the study field that drives it named.
+//!
+//! This is the one place where the size of a study is worked out: a new kind of
+//! work (a multi-state DP, the combined powertrain, a sweep) adds its [`Line`]s
+//! here, with the bytes per element derived from the data structures it
+//! allocates, rather than checking sizes somewhere of its own.
+
+use std::fmt::Write as _;
+
+use crate::model::{BoundModel, ModelFactory, Powertrain, Role};
+use crate::study::Study;
+use crate::{Error, Result};
+
+/// Bytes per map grid point kept for the whole run: the map in the
+/// simplification outcome and its copy in the configuration's map set (one
+/// `f64` per point and output each).
+pub const MAP_BYTES_PER_POINT_KEPT: f64 = 16.0;
+/// Bytes per map grid point while a map is made and written: the round's map
+/// and the best round's (8 + 8), and the cache writer's JSON image of the
+/// values (`Option<f64>`, 16); the file writers stream, so the text is never
+/// held whole.
+pub const MAP_BYTES_PER_POINT_MAKING: f64 = 32.0;
+/// Bytes per recorded sample of a cycle run: up to 24 signals of 8 bytes
+/// (time, references, wheel speed and force, gear, fuel, soc, d soc/dt and the
+/// extra signals of `capsimo simulate`) plus the vectors' growth slack (×4/3).
+pub const CYCLE_BYTES_PER_SAMPLE: f64 = 256.0;
+/// Bytes per DP stage outside the grid-sized tables: the stage (40), its
+/// recorded run (soc, split of three forces, fuel: 48) and the replay plan (24).
+pub const DP_BYTES_PER_STAGE: f64 = 112.0;
+
+/// Model seconds simulated per map grid point, measured on the built-in
+/// parallel HEV at the default study's grid (`capsimo simplify
+/// studies/paper-example-1.toml`, simplify.json): f_ICE simulates 68,098 of
+/// its 284,355 points (the rest lie outside the operating region) for
+/// 441,668 s, 1.55 s per grid point.
+pub const SIM_S_PER_POINT_ICE: f64 = 1.55;
+/// As [`SIM_S_PER_POINT_ICE`] for f_EM: 54,762 of 1,421,775 points for
+/// 636,925 s, 0.45 s per grid point.
+pub const SIM_S_PER_POINT_EM: f64 = 0.45;
+/// Backward-pass (state, control) evaluations per second and thread of the
+/// real DP (table fill with map lookups included), from `cargo bench -p
+/// capsimo-vehicles --bench dp_default_study` on the 2-core CI machine.
+pub const DP_EVALUATIONS_PER_S_PER_THREAD: f64 = 6.0e7;
+/// DP solves of one hybrid configuration in `capsimo run`: the optimum, the
+/// penalty comparison, the rule-based comparison and the optimum at the
+/// replay's final soc.
+pub const DP_SOLVES_PER_HYBRID: f64 = 4.0;
+
+/// What the estimate needs to know of one configuration that the study file
+/// alone does not say.
+#[derive(Debug, Clone)]
+pub enum Source {
+    /// A dynamic model to simplify and drive over the cycle.
+    Model {
+        /// Gears a map covers ([`crate::simplify::model_gears`]).
+        gears: usize,
+        /// Model seconds per wall second of one instance ([`measure_model_rate`]).
+        model_rate: f64,
+        /// Instances run in parallel during map generation.
+        workers: usize,
+    },
+    /// Maps and a trace from files.
+    Files {
+        /// Duration of the trace [s].
+        trace_duration_s: f64,
+        /// Grid points of the maps read.
+        map_points: usize,
+    },
+}
+
+/// One configuration of the plan.
+#[derive(Debug, Clone)]
+pub struct ConfigPlan {
+    pub name: String,
+    pub powertrain: Powertrain,
+    pub source: Source,
+}
+
+/// The work of a study, as [`StudyEstimate::new`] needs it.
+#[derive(Debug, Clone)]
+pub struct Plan<'a> {
+    pub study: &'a Study,
+    /// Duration of the study's cycle [s] (the configurations with a model drive it).
+    pub cycle_duration_s: f64,
+    pub configurations: Vec<ConfigPlan>,
+    /// `--convergence`: the DP also runs on grids up to twice as fine.
+    pub convergence: bool,
+    /// Threads the DP runs on.
+    pub threads: usize,
+}
+
+/// A study field that sets the size of a line, and how far it is from its default.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Driver {
+    /// The field (`optimize.soc_points`) or `study.cycle` for the cycle's length.
+    pub field: String,
+    /// Its factor in the line's size relative to the default study's (≥ 1 means larger).
+    pub ratio: f64,
+}
+
+/// One piece of work of the estimate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Line {
+    pub configuration: String,
+    /// `f_ice map`, `f_em map`, `cycle runs`, `DP`.
+    pub what: String,
+    /// The sizes, as text (grid points, stages, tables).
+    pub detail: String,
+    /// Memory held until the report is written [bytes].
+    pub kept_bytes: f64,
+    /// Memory held while this piece runs [bytes], on top of what is kept.
+    pub working_bytes: f64,
+    /// Model time it simulates when no refinement is needed [s].
+    pub simulated_s: f64,
+    /// Wall time at the measured rates when no refinement is needed [s].
+    pub wall_s: f64,
+    /// Model time and wall time when every refinement the study allows runs [s].
+    pub simulated_s_max: f64,
+    pub wall_s_max: f64,
+    pub drivers: Vec<Driver>,
+}
+
+/// The estimate of a whole study.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StudyEstimate {
+    pub lines: Vec<Line>,
+    /// The memory limit it is checked against [bytes], and where it comes from.
+    pub limit_bytes: f64,
+    pub limit_source: String,
+}
+
+/// Physical memory of this machine [bytes], from `/proc/meminfo` (Linux); `None` elsewhere.
+pub fn machine_memory_bytes() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024.0)
+}
+
+/// Share of the machine's RAM a study may use by default.
+pub const DEFAULT_MEMORY_SHARE: f64 = 0.5;
+/// Default limit when the machine's RAM cannot be read [bytes]: 4 GiB.
+pub const FALLBACK_MEMORY_LIMIT_BYTES: f64 = 4.0 * 1024.0 * 1024.0 * 1024.0;
+
+/// The memory limit of a study and where it comes from: `limits.memory_gb`,
+/// else [`DEFAULT_MEMORY_SHARE`] of the machine's RAM.
+pub fn memory_limit(study: Option<&Study>) -> (f64, String) {
+    if let Some(gb) = study.and_then(|s| s.limits.memory_gb) {
+        return (gb * 1e9, format!("limits.memory_gb = {gb}"));
+    }
+    match machine_memory_bytes() {
+        Some(b) => (
+            DEFAULT_MEMORY_SHARE * b,
+            format!(
+                "half of this machine's {} of RAM; set limits.memory_gb to change it",
+                bytes(b)
+            ),
+        ),
+        None => (
+            FALLBACK_MEMORY_LIMIT_BYTES,
+            "4 GiB (the machine's RAM is unknown); set limits.memory_gb to change it".to_string(),
+        ),
+    }
+}
+
+/// Model seconds a fresh instance simulates per wall second: 20 s of model time
+/// at the communication step, driving at 10 m/s when the model takes a speed
+/// reference. The generator steps the model the same way, so this is its rate
+/// per worker (the detector's and the bookkeeping's cost is small beside it).
+pub fn measure_model_rate(factory: &dyn ModelFactory, comm_step_s: f64) -> Result<f64> {
+    let model = factory.create().map_err(|e| Error::Model {
+        model: factory.identity().name,
+        message: format!("create: {}", e.0),
+    })?;
+    let mut m = BoundModel::new(model, &factory.spec())?;
+    m.reset()?;
+    if m.has(Role::SpeedRef) {
+        m.set(Role::SpeedRef, 10.0)?;
+    }
+    let steps = (20.0 / comm_step_s).ceil().clamp(1.0, 10_000.0) as usize;
+    let t0 = std::time::Instant::now();
+    for _ in 0..steps {
+        m.step(comm_step_s)?;
+    }
+    let wall = t0.elapsed().as_secs_f64().max(1e-6);
+    Ok(steps as f64 * comm_step_s / wall)
+}
+
+/// Bytes as text (B, kB, MB, GB, TB; powers of 1000).
+pub fn bytes(b: f64) -> String {
+    let units = ["B", "kB", "MB", "GB", "TB", "PB", "EB"];
+    let mut x = b;
+    let mut i = 0;
+    while x >= 1000.0 && i + 1 < units.len() {
+        x /= 1000.0;
+        i += 1;
+    }
+    if !b.is_finite() {
+        "an unbounded amount".to_string()
+    } else if i == 0 {
+        format!("{x:.0} {}", units[i])
+    } else {
+        format!("{x:.1} {}", units[i])
+    }
+}
+
+/// Seconds as text (s, min, h, days).
+pub fn duration(s: f64) -> String {
+    if !s.is_finite() {
+        "unbounded".to_string()
+    } else if s < 120.0 {
+        format!("{s:.1} s")
+    } else if s < 7200.0 {
+        format!("{:.1} min", s / 60.0)
+    } else if s < 3.0 * 86400.0 {
+        format!("{:.1} h", s / 3600.0)
+    } else {
+        format!("{:.0} days", s / 86400.0)
+    }
+}
+
+/// Number of grid points along an axis from 0 (or −max) to max by step, as the
+/// map grid builds it; f64 so that absurd settings give a large number, not an overflow.
+fn axis_points(max: f64, step: f64, symmetric: bool) -> f64 {
+    let half = (max / step + 1e-9).floor();
+    if symmetric {
+        2.0 * half + 1.0
+    } else {
+        half + 1.0
+    }
+}
+
+/// Points of an axis of `n` points after `r` halvings.
+fn refined(n: f64, r: u32) -> f64 {
+    (n - 1.0) * 2f64.powi(r as i32) + 1.0
+}
+
+impl StudyEstimate {
+    /// Works the estimate out; pure arithmetic in f64 (no overflow, no allocation by size).
+    pub fn new(plan: &Plan<'_>) -> StudyEstimate {
+        let s = plan.study;
+        let sim = &s.simplify;
+        let opt = &s.optimize;
+        let (limit_bytes, limit_source) = memory_limit(Some(s));
+        let mut lines = Vec::new();
+        // The default study's sizes, against which the drivers are measured.
+        let d = Study::default_study().ok();
+        let (d_sim, d_opt) = match &d {
+            Some(d) => (d.simplify.clone(), d.optimize.clone()),
+            None => (sim.clone(), opt.clone()),
+        };
+        const DEFAULT_CYCLE_S: f64 = 1180.0; // NEDC, the default study's cycle
+        let n_v = axis_points(sim.speed_max_mps, sim.speed_step_mps, false);
+        let n_f = axis_points(sim.force_max_n, sim.force_step_n, true);
+        let n_soc = if sim.soc_levels.is_empty() {
+            sim.soc_level_count as f64
+        } else {
+            sim.soc_levels.len() as f64
+        };
+        let r = sim.max_refinements.min(60) as u32;
+        let speed_drivers = |refine_dims: f64| {
+            vec![
+                Driver {
+                    field: "simplify.speed_max_mps".into(),
+                    ratio: sim.speed_max_mps / d_sim.speed_max_mps,
+                },
+                Driver {
+                    field: "simplify.speed_step_mps".into(),
+                    ratio: d_sim.speed_step_mps / sim.speed_step_mps,
+                },
+                Driver {
+                    field: "simplify.force_max_n".into(),
+                    ratio: sim.force_max_n / d_sim.force_max_n,
+                },
+                Driver {
+                    field: "simplify.force_step_n".into(),
+                    ratio: d_sim.force_step_n / sim.force_step_n,
+                },
+                Driver {
+                    field: "simplify.max_refinements".into(),
+                    ratio: 2f64.powf(refine_dims * (r as f64 - d_sim.max_refinements as f64)),
+                },
+            ]
+        };
+        for c in &plan.configurations {
+            match &c.source {
+                Source::Model {
+                    gears,
+                    model_rate,
+                    workers,
+                } => {
+                    let kinds: &[(&str, bool)] = match c.powertrain {
+                        Powertrain::Conventional => &[("f_ice", false)],
+                        _ => &[("f_ice", false), ("f_em", true)],
+                    };
+                    let rate = model_rate.max(1e-9) * (*workers).max(1) as f64;
+                    let g = *gears as f64;
+                    for &(kind, em) in kinds {
+                        let n0 = g * n_v * n_f * if em { n_soc } else { 1.0 };
+                        let dims = if em { 3.0 } else { 2.0 };
+                        let nr = g * refined(n_v, r) * refined(n_f, r) * if em { refined(n_soc, r) } else { 1.0 };
+                        let per_pt = if em { SIM_S_PER_POINT_EM } else { SIM_S_PER_POINT_ICE };
+                        let mut drivers = speed_drivers(dims);
+                        drivers.push(Driver {
+                            field: "simplify.gears".into(),
+                            ratio: g / 5.0,
+                        });
+                        if em {
+                            drivers.push(Driver {
+                                field: if sim.soc_levels.is_empty() {
+                                    "simplify.soc_level_count".into()
+                                } else {
+                                    "simplify.soc_levels".into()
+                                },
+                                ratio: n_soc / d_sim.soc_level_count as f64,
+                            });
+                        }
+                        lines.push(Line {
+                            configuration: c.name.clone(),
+                            what: format!("{kind} map"),
+                            detail: format!(
+                                "{} grid points ({gears} gears × {n_v} speeds × {n_f} forces{}), {} after {r} refinement(s)",
+                                count(n0),
+                                if em { format!(" × {n_soc} soc levels") } else { String::new() },
+                                count(nr)
+                            ),
+                            kept_bytes: nr * MAP_BYTES_PER_POINT_KEPT,
+                            working_bytes: nr * MAP_BYTES_PER_POINT_MAKING,
+                            simulated_s: n0 * per_pt,
+                            wall_s: n0 * per_pt / rate,
+                            simulated_s_max: nr * per_pt,
+                            wall_s_max: nr * per_pt / rate,
+                            drivers,
+                        });
+                    }
+                    // Own-controller run, one validation run per map and round, the replay.
+                    let hybrid = if c.powertrain == Powertrain::Conventional {
+                        0.0
+                    } else {
+                        1.0
+                    };
+                    let runs = 1.0 + kinds.len() as f64 + hybrid;
+                    let runs_max = 1.0 + kinds.len() as f64 * (r as f64 + 1.0) + hybrid;
+                    let samples = plan.cycle_duration_s / sim.comm_step_s + 1.0;
+                    let one_rate = model_rate.max(1e-9);
+                    lines.push(Line {
+                        configuration: c.name.clone(),
+                        what: "cycle runs".into(),
+                        detail: format!(
+                            "{runs} to {runs_max} runs of {} samples ({} s at {} s)",
+                            count(samples),
+                            plan.cycle_duration_s,
+                            sim.comm_step_s
+                        ),
+                        kept_bytes: 2.0 * samples * CYCLE_BYTES_PER_SAMPLE,
+                        working_bytes: samples * CYCLE_BYTES_PER_SAMPLE,
+                        simulated_s: runs * plan.cycle_duration_s,
+                        wall_s: runs * plan.cycle_duration_s / one_rate,
+                        simulated_s_max: runs_max * plan.cycle_duration_s,
+                        wall_s_max: runs_max * plan.cycle_duration_s / one_rate,
+                        drivers: vec![
+                            Driver {
+                                field: "study.cycle".into(),
+                                ratio: plan.cycle_duration_s / DEFAULT_CYCLE_S,
+                            },
+                            Driver {
+                                field: "simplify.comm_step_s".into(),
+                                ratio: d_sim.comm_step_s / sim.comm_step_s,
+                            },
+                        ],
+                    });
+                }
+                Source::Files {
+                    trace_duration_s,
+                    map_points,
+                } => lines.push(Line {
+                    configuration: c.name.clone(),
+                    what: "maps and trace".into(),
+                    detail: format!("{map_points} map points, a trace of {trace_duration_s} s"),
+                    kept_bytes: *map_points as f64 * MAP_BYTES_PER_POINT_KEPT,
+                    working_bytes: 0.0,
+                    simulated_s: 0.0,
+                    wall_s: 0.0,
+                    simulated_s_max: 0.0,
+                    wall_s_max: 0.0,
+                    drivers: vec![],
+                }),
+            }
+            let duration = match &c.source {
+                Source::Files { trace_duration_s, .. } => *trace_duration_s,
+                Source::Model { .. } => plan.cycle_duration_s,
+            };
+            let stages = (duration / opt.dt_s).ceil().max(1.0);
+            let mut stage_drivers = vec![
+                Driver {
+                    field: "optimize.dt_s".into(),
+                    ratio: d_opt.dt_s / opt.dt_s,
+                },
+                Driver {
+                    field: "study.cycle".into(),
+                    ratio: duration / DEFAULT_CYCLE_S,
+                },
+            ];
+            if c.powertrain == Powertrain::Conventional {
+                lines.push(Line {
+                    configuration: c.name.clone(),
+                    what: "replay".into(),
+                    detail: format!("{} stages of {} s", count(stages), opt.dt_s),
+                    kept_bytes: stages * DP_BYTES_PER_STAGE,
+                    working_bytes: 0.0,
+                    simulated_s: 0.0,
+                    wall_s: 0.0,
+                    simulated_s_max: 0.0,
+                    wall_s_max: 0.0,
+                    drivers: stage_drivers,
+                });
+                continue;
+            }
+            let (mut nx, mut nu) = (opt.soc_points as f64, opt.control_points as f64);
+            if plan.convergence {
+                // The sweep's finest grid: both resolutions doubled.
+                nx = 2.0 * (nx - 1.0) + 1.0;
+                nu = 2.0 * (nu - 1.0) + 1.0;
+            }
+            // Backward pass (capsimo-dp kernel): cost-to-go of every stage (f64) and the
+            // policy as u32 argmins, one stage's tables (dx: nx·nu f64, cost: nu f64); the
+            // problem's control and fuel tables per stage; the stages and their run.
+            let cost_to_go = (stages + 1.0) * nx * 8.0;
+            let policy = stages * nx * 4.0;
+            let tables = nx * nu * 8.0 + nu * 8.0;
+            let problem = stages * (nu + 1.0) * 16.0;
+            let evaluations = stages * nx * nu;
+            let solves = DP_SOLVES_PER_HYBRID + if plan.convergence { 10.0 } else { 0.0 };
+            let dp_wall = solves * evaluations / (DP_EVALUATIONS_PER_S_PER_THREAD * plan.threads.max(1) as f64);
+            let mut drivers = vec![
+                Driver {
+                    field: "optimize.soc_points".into(),
+                    ratio: nx / d_opt.soc_points as f64,
+                },
+                Driver {
+                    field: "optimize.control_points".into(),
+                    ratio: nu / d_opt.control_points as f64,
+                },
+            ];
+            drivers.append(&mut stage_drivers);
+            lines.push(Line {
+                configuration: c.name.clone(),
+                what: "DP".into(),
+                detail: format!(
+                    "{} stages × {} soc points × {} controls{}: cost-to-go {}, policy {}, stage tables {}, problem tables {}",
+                    count(stages),
+                    count(nx),
+                    count(nu),
+                    if plan.convergence { " (finest grid of the convergence sweep)" } else { "" },
+                    bytes(cost_to_go),
+                    bytes(policy),
+                    bytes(tables),
+                    bytes(problem)
+                ),
+                kept_bytes: stages * DP_BYTES_PER_STAGE,
+                working_bytes: cost_to_go + policy + tables + problem,
+                simulated_s: 0.0,
+                wall_s: dp_wall,
+                simulated_s_max: 0.0,
+                wall_s_max: dp_wall,
+                drivers,
+            });
+        }
+        StudyEstimate {
+            lines,
+            limit_bytes,
+            limit_source,
+        }
+    }
+
+    /// Peak memory [bytes]: everything kept, plus the largest working set.
+    pub fn peak_bytes(&self) -> f64 {
+        let kept: f64 = self.lines.iter().map(|l| l.kept_bytes).sum();
+        let working = self.lines.iter().map(|l| l.working_bytes).fold(0.0, f64::max);
+        kept + working
+    }
+
+    /// Model time simulated in all, without refinement [s].
+    pub fn simulated_s(&self) -> f64 {
+        self.lines.iter().map(|l| l.simulated_s).sum()
+    }
+
+    /// Wall time at the measured rates, without refinement [s].
+    pub fn wall_s(&self) -> f64 {
+        self.lines.iter().map(|l| l.wall_s).sum()
+    }
+
+    /// Wall time at the measured rates when every refinement the study allows runs [s].
+    pub fn wall_s_max(&self) -> f64 {
+        self.lines.iter().map(|l| l.wall_s_max).sum()
+    }
+
+    /// The line that needs the most memory, kept and working together.
+    fn largest(&self) -> Option<&Line> {
+        self.lines
+            .iter()
+            .max_by(|a, b| (a.kept_bytes + a.working_bytes).total_cmp(&(b.kept_bytes + b.working_bytes)))
+    }
+
+    /// Refuses a study whose peak memory exceeds the limit; the error names the
+    /// study field that makes the largest piece larger than the default study's
+    /// (`origin` names the study file).
+    pub fn check(&self, origin: &str) -> Result<()> {
+        let peak = self.peak_bytes();
+        if peak <= self.limit_bytes {
+            return Ok(());
+        }
+        let Some(line) = self.largest() else {
+            return Ok(());
+        };
+        let driver = line
+            .drivers
+            .iter()
+            .filter(|d| d.ratio.is_finite())
+            .max_by(|a, b| a.ratio.total_cmp(&b.ratio));
+        let field = driver.map_or("limits.memory_gb".to_string(), |d| d.field.clone());
+        let hint = match driver {
+            Some(d) if d.ratio > 1.0 => format!(
+                " ({field} makes it {} times the default study's)",
+                if d.ratio < 1e6 {
+                    format!("{:.0}", d.ratio)
+                } else {
+                    format!("{:.1e}", d.ratio)
+                }
+            ),
+            _ => String::new(),
+        };
+        Err(Error::config(
+            origin,
+            field,
+            format!(
+                "the study would need about {} of memory, above the limit of {} ({}); the largest part is \
+                 '{}' of configuration '{}': {}, {}{hint}",
+                bytes(peak),
+                bytes(self.limit_bytes),
+                self.limit_source,
+                line.what,
+                line.configuration,
+                line.detail,
+                bytes(line.kept_bytes + line.working_bytes)
+            ),
+        ))
+    }
+}
+
+fn count(x: f64) -> String {
+    if x < 1e7 {
+        format!("{x:.0}")
+    } else {
+        format!("{x:.2e}")
+    }
+}
+
+impl std::fmt::Display for StudyEstimate {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "estimate: {} of model time, wall time about {} (up to {} if every refinement runs); \
+             peak memory up to {} (limit {})",
+            duration(self.simulated_s()),
+            duration(self.wall_s()),
+            duration(self.wall_s_max()),
+            bytes(self.peak_bytes()),
+            bytes(self.limit_bytes),
+        );
+        for l in &self.lines {
+            let time = if l.simulated_s > 0.0 {
+                format!(
+                    "; {} simulated, about {}{}",
+                    duration(l.simulated_s),
+                    duration(l.wall_s),
+                    if l.simulated_s_max > l.simulated_s * 1.0001 {
+                        format!(
+                            " ({} and {} with refinements)",
+                            duration(l.simulated_s_max),
+                            duration(l.wall_s_max)
+                        )
+                    } else {
+                        String::new()
+                    }
+                )
+            } else if l.wall_s > 0.0 {
+                format!("; about {}", duration(l.wall_s))
+            } else {
+                String::new()
+            };
+            let _ = writeln!(
+                s,
+                "  {}: {}: {}; memory {} kept + {} while it runs{time}",
+                l.configuration,
+                l.what,
+                l.detail,
+                bytes(l.kept_bytes),
+                bytes(l.working_bytes),
+            );
+        }
+        f.write_str(s.trim_end())
+    }
+}
+
+/// The estimate of one dynamic run of `duration_s` at `comm_step_s` (`capsimo
+/// simulate`), checked against the default memory limit.
+pub fn check_cycle_run(model: &str, cycle: &str, duration_s: f64, comm_step_s: f64) -> Result<()> {
+    let samples = duration_s / comm_step_s + 1.0;
+    let need = samples * CYCLE_BYTES_PER_SAMPLE;
+    let (limit, source) = memory_limit(None);
+    if need > limit {
+        return Err(Error::Other(format!(
+            "{model} on cycle '{cycle}': {} s at {comm_step_s} s steps is {} samples, about {} of memory, \
+             above the limit of {} ({source})",
+            duration_s,
+            count(samples),
+            bytes(need),
+            bytes(limit)
+        )));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plan_for(study: &Study, convergence: bool) -> Plan<'_> {
+        Plan {
+            study,
+            cycle_duration_s: 1180.0,
+            configurations: vec![
+                ConfigPlan {
+                    name: "conventional".into(),
+                    powertrain: Powertrain::Conventional,
+                    source: Source::Model {
+                        gears: 5,
+                        model_rate: 20_000.0,
+                        workers: 2,
+                    },
+                },
+                ConfigPlan {
+                    name: "parallel".into(),
+                    powertrain: Powertrain::Parallel,
+                    source: Source::Model {
+                        gears: 5,
+                        model_rate: 20_000.0,
+                        workers: 2,
+                    },
+                },
+            ],
+            convergence,
+            threads: 2,
+        }
+    }
+
+    fn with_limit(mut s: Study, gb: f64) -> Study {
+        s.limits.memory_gb = Some(gb);
+        s
+    }
+
+    #[test]
+    fn the_default_study_fits_in_a_few_gigabytes() {
+        let s = with_limit(Study::default_study().unwrap(), 8.0);
+        let e = StudyEstimate::new(&plan_for(&s, false));
+        // f_EM: 5 × 71 × 801 × 5 = 1,421,775 points, the figure simplify.json reports.
+        assert!(
+            e.lines.iter().any(|l| l.detail.starts_with("1421775 grid points")),
+            "{e}"
+        );
+        assert!(e.peak_bytes() < 5e9, "{e}");
+        e.check("s.toml").unwrap();
+        let text = e.to_string();
+        assert!(text.contains("peak memory") && text.contains("DP"), "{text}");
+    }
+
+    #[test]
+    fn absurd_sizes_are_refused_naming_the_field() {
+        let base = Study::default_study().unwrap();
+        for (field, edit) in [
+            (
+                "optimize.soc_points",
+                (|s: &mut Study| s.optimize.soc_points = 100_000_000) as fn(&mut Study),
+            ),
+            ("optimize.control_points", |s| s.optimize.control_points = 100_000_000),
+            ("optimize.dt_s", |s| s.optimize.dt_s = 1e-6),
+            ("simplify.force_step_n", |s| s.simplify.force_step_n = 1e-4),
+            ("simplify.speed_step_mps", |s| s.simplify.speed_step_mps = 1e-5),
+            ("simplify.max_refinements", |s| s.simplify.max_refinements = 12),
+        ] {
+            let mut s = with_limit(base.clone(), 8.0);
+            edit(&mut s);
+            let e = StudyEstimate::new(&plan_for(&s, false))
+                .check("s.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.starts_with("s.toml: field '") && e.contains(field), "{field}: {e}");
+        }
+        // A cycle of 1e9 s: the cycle itself is named.
+        let s = with_limit(base.clone(), 8.0);
+        let mut p = plan_for(&s, false);
+        p.cycle_duration_s = 1e9;
+        let e = StudyEstimate::new(&p).check("s.toml").unwrap_err().to_string();
+        assert!(e.contains("study.cycle"), "{e}");
+    }
+}
