@@ -33,7 +33,32 @@ enum Command {
     Optimize(cmd::optimize::Args),
 }
 
+/// Whether a panic is `println!`/`eprintln!` failing on a closed pipe (EPIPE,
+/// errno 32), as when the output goes to `head`: the standard library panics
+/// there because Rust programs ignore SIGPIPE.
+fn is_broken_pipe(info: &std::panic::PanicHookInfo<'_>) -> bool {
+    let msg = info
+        .payload()
+        .downcast_ref::<String>()
+        .map(String::as_str)
+        .or_else(|| info.payload().downcast_ref::<&str>().copied())
+        .unwrap_or("");
+    (msg.starts_with("failed printing to stdout") || msg.starts_with("failed printing to stderr"))
+        && msg.contains("(os error 32)")
+}
+
 fn main() -> std::process::ExitCode {
+    // A reader that stops reading (`capsimo fmu info x.fmu | head -2`) ends the
+    // output, not the program with a panic: exit quietly, as `cat` would. This is
+    // done for every print of every command here, rather than by restoring the
+    // SIGPIPE default, because the FMU worker pipes must stay errors, not signals.
+    let default_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        if is_broken_pipe(info) {
+            std::process::exit(0);
+        }
+        default_hook(info);
+    }));
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Cycles(a) => cmd::cycles::run(a),

@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
-use capsimo::map::{names, read_csv, read_json, read_mat, read_npz, CsvLayout, MapMeta, MapSet, QuasiStaticMap};
+use capsimo::map::{names, MapSet, QuasiStaticMap};
 use capsimo::model::Powertrain;
 use capsimo::optimize::{convergence, evaluate_conventional, evaluate_hybrid, DpSetup, HybridEvaluation};
 use capsimo::quasistatic::{l_per_100km, EmMap, IceMap, Run, Stage, Trace};
@@ -63,37 +63,7 @@ pub struct Evaluated {
 }
 
 fn load_map(path: &Path, kind: &str) -> anyhow::Result<QuasiStaticMap> {
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase();
-    let q = match ext.as_str() {
-        "json" => read_json(path)?,
-        "mat" => read_mat(path)?,
-        "npz" => read_npz(path)?,
-        "csv" => {
-            let n_axes = if kind == names::F_EM { 4 } else { 3 };
-            let layout = CsvLayout {
-                n_axes,
-                discrete: vec![names::GEAR.to_string()],
-            };
-            let map = read_csv(path, &layout)?;
-            QuasiStaticMap::with_region_limits(MapMeta::new(kind, None, path.display().to_string()), map, 2)?
-        }
-        _ => bail!(
-            "{}: unknown map format (use the native .json, the long-format .csv, .mat or .npz)",
-            path.display()
-        ),
-    };
-    if q.meta.kind != kind {
-        bail!(
-            "{}: this file holds the map '{}', but it is given as {kind}",
-            path.display(),
-            q.meta.kind
-        );
-    }
-    Ok(q)
+    Ok(capsimo::map::read_for_study(path, kind)?)
 }
 
 /// The configurations of a study that bring maps and a trace.
@@ -256,18 +226,23 @@ fn convergence_sweep(study: &Study, ev: &Evaluated) -> anyhow::Result<serde_json
     eprintln!("{}: convergence sweep over {} grids ...", ev.prepared.name, grids.len());
     let pts = convergence(&ev.stages, &ice, &em, &setup, &grids)?;
     let finest = pts.last().map_or(f64::NAN, |p| p.fuel_kg);
-    println!(
+    outln!(
         "\nConvergence of the optimum ({}), fuel against the DP grid:",
         ev.prepared.name
     );
-    println!(
+    outln!(
         "{:>10} {:>14} {:>12} {:>10} {:>14} {:>9}",
-        "soc pts", "control pts", "l/100 km", "fuel g", "vs finest %", "wall s"
+        "soc pts",
+        "control pts",
+        "l/100 km",
+        "fuel g",
+        "vs finest %",
+        "wall s"
     );
     let mut rows = Vec::new();
     for p in &pts {
         let rel = 100.0 * (p.fuel_kg - finest) / finest;
-        println!(
+        outln!(
             "{:>10} {:>14} {:>12.4} {:>10.2} {:>14.3} {:>9.2}",
             p.soc_points,
             p.control_points,
@@ -746,16 +721,20 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
         trajectories: &t,
     };
     write_report(out, &report)?;
-    std::fs::write(out.join("study.effective.toml"), study.effective_toml()?)
-        .with_context(|| format!("writing {}", out.join("study.effective.toml").display()))?;
+    capsimo::io::write_atomic(&out.join("study.effective.toml"), study.effective_toml()?.as_bytes())?;
 
     // Summary on stdout.
-    println!(
+    outln!(
         "\n{:<16} {:>14} {:>10} {:>10} {:>16} {:>14}",
-        "configuration", "l/100 km", "final soc", "impr. %", "replayed l/100km", "own ctrl l/100km"
+        "configuration",
+        "l/100 km",
+        "final soc",
+        "impr. %",
+        "replayed l/100km",
+        "own ctrl l/100km"
     );
     for c in &results.configurations {
-        println!(
+        outln!(
             "{:<16} {:>14.3} {:>10} {:>10} {:>16} {:>14}",
             c.name,
             c.fuel_l_per_100km,
@@ -766,12 +745,21 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
         );
     }
     if let Some(d) = &results.dp {
-        println!(
+        outln!(
             "DP: {} soc × {} controls × {} stages, {:.2} s, {:.3e} evaluations/s",
-            d.soc_points, d.control_points, d.stages, d.wall_s, d.evaluations_per_s
+            d.soc_points,
+            d.control_points,
+            d.stages,
+            d.wall_s,
+            d.evaluations_per_s
         );
     }
-    println!("report: {}", out.join("report.html").display());
+    Ok(())
+}
+
+/// The last line of `run` and `optimize`, once the outputs are in place.
+pub fn print_summary(_study: &Study, root: &Path) -> anyhow::Result<()> {
+    outln!("report: {}", root.join("report.html").display());
     Ok(())
 }
 
@@ -813,7 +801,18 @@ pub fn sanitize(s: &str) -> String {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let study = Study::load(&args.study)?;
+    let out_dir = super::plan::open_out(&args.out)?;
     let prepared = prepare_from_files(&study)?;
+    let plans = prepared
+        .iter()
+        .map(|p| {
+            let points = p.maps.maps.values().map(|m| m.map.grid().len()).sum();
+            super::plan::files_plan(&p.name, p.powertrain, p.trace.duration_s(), points)
+        })
+        .collect();
+    super::plan::estimate(&study, 0.0, plans, args.convergence)?;
     let evs = evaluate_all(&study, prepared, None)?;
-    write_outputs(&study, &evs, &args.out, args.convergence)
+    write_outputs(&study, &evs, out_dir.path(), args.convergence)?;
+    super::plan::commit(out_dir)?;
+    print_summary(&study, &args.out)
 }

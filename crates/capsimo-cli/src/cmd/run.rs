@@ -9,14 +9,16 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 
 use anyhow::Context;
-use capsimo::map::{write_csv, write_json, MapSet};
+use capsimo::io::write_atomic;
+use capsimo::map::{write_csv, write_json, write_mat, write_npz, MapSet};
 use capsimo::model::{BoundModel, ModelFactory};
 use capsimo::optimize::{replay_split, trace_from_run, SplitPlan};
 use capsimo::sim::{run_cycle, CycleRun, CycleRunOptions};
 use capsimo::simplify::{generate, Job, Observer, Progress};
 use capsimo::study::Study;
 
-use super::optimize::{evaluate_all, prepare_from_files, sanitize, write_outputs, Prepared};
+use super::optimize::{evaluate_all, prepare_from_files, print_summary, sanitize, write_outputs, Prepared};
+use super::plan;
 use super::simplify::{factory_for_with, study_cycle, FmuRunOptions};
 
 /// Arguments of `capsimo run`.
@@ -84,13 +86,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .clone()
         .or_else(|| study.study.cache_dir.as_ref().map(|p| study.resolve(p)))
         .unwrap_or_else(|| args.out.join("cache"));
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let out_dir = plan::open_out(&args.out)?;
+    let out = out_dir.path().to_path_buf();
     let log = Log {
         last: Mutex::new(std::time::Instant::now()),
         tty: std::io::stderr().is_terminal(),
     };
     let mut prepared: Vec<Prepared> = Vec::new();
     let mut factories: Vec<(String, Box<dyn ModelFactory>)> = Vec::new();
+    // The models first, and the estimate of the whole study before any work.
+    let mut plans = Vec::new();
+    let mut made: Vec<Option<Box<dyn ModelFactory>>> = Vec::new();
     for c in &study.configurations {
         if c.model.is_none() {
             // Maps from elsewhere sit in the same study as models.
@@ -98,7 +104,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 configurations: vec![c.clone()],
                 ..study.clone()
             };
-            prepared.extend(prepare_from_files(&one)?);
+            let p = prepare_from_files(&one)?;
+            for q in &p {
+                let points = q.maps.maps.values().map(|m| m.map.grid().len()).sum();
+                plans.push(plan::files_plan(&q.name, q.powertrain, q.trace.duration_s(), points));
+            }
+            prepared.extend(p);
+            made.push(None);
             continue;
         }
         let factory = factory_for_with(
@@ -108,6 +120,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 isolate: args.isolate_fmu,
             },
         )?;
+        plans.push(plan::model_plan(&study, c, factory.as_ref())?);
+        made.push(Some(factory));
+    }
+    plan::estimate(&study, cycle.duration_s(), plans, args.convergence)?;
+    for (c, factory) in study.configurations.iter().zip(made) {
+        let Some(factory) = factory else { continue };
         eprintln!(
             "{}: simplifying {} into quasi-static maps ...",
             c.name,
@@ -147,13 +165,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let own: CycleRun =
             run_cycle(&mut model, &cycle, &opts).with_context(|| format!("configuration '{}'", c.name))?;
         let trace = trace_from_run(&own, &format!("{} (own controller)", c.name))?;
-        let dir = args.out.join(sanitize(&c.name));
+        let dir = out.join(sanitize(&c.name));
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        std::fs::write(dir.join("trace.csv"), trace.to_csv())
-            .with_context(|| format!("writing {}/trace.csv", dir.display()))?;
+        write_atomic(&dir.join("trace.csv"), trace.to_csv().as_bytes())?;
         let mut maps = MapSet::new();
         for (kind, q) in &outcome.maps.maps {
             write_json(q, &dir.join(format!("{kind}.json")))?;
+            write_mat(q, &dir.join(format!("{kind}.mat")))?;
+            write_npz(q, &dir.join(format!("{kind}.npz")))?;
             write_csv(&q.map, &dir.join(format!("{kind}.csv")))?;
             maps.insert(q.clone());
         }
@@ -178,5 +197,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let has_models = !factories.is_empty();
     let evs = evaluate_all(&study, prepared, if has_models { Some(&replay) } else { None })?;
-    write_outputs(&study, &evs, &args.out, args.convergence)
+    write_outputs(&study, &evs, &out, args.convergence)?;
+    plan::commit(out_dir)?;
+    print_summary(&study, &args.out)
 }

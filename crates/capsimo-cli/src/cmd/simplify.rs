@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use capsimo::cycle::{DriveCycle, SpeedUnit};
+use capsimo::io::write_atomic;
 use capsimo::map::{write_csv, write_json, write_mat, write_npz};
 use capsimo::model::{InterfaceSpec, ModelFactory, Role};
 use capsimo::simplify::{generate, Job, Observer, Progress};
@@ -268,9 +269,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .clone()
         .or_else(|| study.study.cache_dir.as_ref().map(|p| study.resolve(p)))
         .unwrap_or_else(|| args.out.join("cache"));
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let out_dir = super::plan::open_out(&args.out)?;
+    let out = out_dir.path().to_path_buf();
     let bar = Bar::new();
     let mut entries = Vec::new();
+    let mut made = Vec::new();
+    let mut plans = Vec::new();
     for c in configs {
         let factory = factory_for_with(
             &study,
@@ -279,6 +283,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 isolate: args.isolate_fmu,
             },
         )?;
+        plans.push(super::plan::model_plan(&study, c, factory.as_ref())?);
+        made.push((c, factory));
+    }
+    super::plan::estimate(&study, cycle.duration_s(), plans, false)?;
+    for (c, factory) in made {
         let job = Job {
             factory: factory.as_ref(),
             powertrain: c.powertrain,
@@ -295,7 +304,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 cache_dir.display()
             )
         })?;
-        let dir = args.out.join(&c.name);
+        let dir = out.join(&c.name);
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         for r in &outcome.report.maps {
             let kind = r.map.name();
@@ -307,15 +316,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         for v in &outcome.validations {
             let path = dir.join(format!("validation_{}.csv", v.map.name()));
-            std::fs::write(&path, v.trace.to_csv_string()).with_context(|| format!("writing {}", path.display()))?;
+            write_atomic(&path, v.trace.to_csv_string().as_bytes())?;
             // the paper's Figure 7, for reports
             let fig = capsimo_report::figures::validation_of(&c.name, v);
             let svg = dir.join(format!("validation_{}.svg", v.map.name()));
-            std::fs::write(&svg, capsimo_report::svg::to_svg(&fig))
-                .with_context(|| format!("writing {}", svg.display()))?;
+            write_atomic(&svg, capsimo_report::svg::to_svg(&fig).as_bytes())?;
             let png = dir.join(format!("validation_{}.png", v.map.name()));
-            std::fs::write(&png, capsimo_report::png::to_png(&fig))
-                .with_context(|| format!("writing {}", png.display()))?;
+            write_atomic(&png, &capsimo_report::png::to_png(&fig))?;
         }
         for r in &outcome.report.maps {
             let fits: Vec<String> = r.fit_percent.iter().map(|(k, v)| format!("{k} fit {v:.1} %")).collect();
@@ -353,8 +360,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "cache_dir": cache_dir,
         "configurations": entries,
     });
-    let path = args.out.join("simplify.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
-        .with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+    let path = out.join("simplify.json");
+    write_atomic(&path, (serde_json::to_string_pretty(&report)? + "\n").as_bytes())?;
+    super::plan::commit(out_dir)
 }

@@ -136,13 +136,14 @@ pub fn run(args: Args) -> Result<()> {
         soc_initial: args.soc_initial,
         ..Default::default()
     };
+    capsimo::estimate::check_cycle_run(&args.model, &cycle.name, cycle.duration_s(), args.comm_step)?;
+    let out_dir = super::plan::open_out(&args.out)?;
+    let out = out_dir.path().to_path_buf();
     let run = run_cycle(&mut bound, &cycle, &opts)?;
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
 
-    // trace.csv
-    let path = args.out.join("trace.csv");
-    let file = std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?;
-    let mut w = std::io::BufWriter::new(file);
+    // trace.csv, built in memory (a cycle run's trace is small; the estimate above checked it)
+    let path = out.join("trace.csv");
+    let mut w: Vec<u8> = Vec::new();
     let mut header = String::from("time_s,speed_ref_kmh,speed_kmh,wheel_force_n,gear,fuel_flow_g_s");
     if run.soc.is_some() {
         header += ",soc";
@@ -180,7 +181,7 @@ pub fn run(args: Args) -> Result<()> {
         }
         writeln!(w, "{line}")?;
     }
-    w.flush()?;
+    capsimo::io::write_atomic(&path, &w)?;
 
     // summary.json
     let m = bound.model();
@@ -304,17 +305,17 @@ pub fn run(args: Args) -> Result<()> {
         s.insert("soc_initial".into(), serde_json::Value::Null);
         s.insert("soc_final".into(), serde_json::Value::Null);
     }
-    let path = args.out.join("summary.json");
-    std::fs::write(
+    let path = out.join("summary.json");
+    capsimo::io::write_atomic(
         &path,
-        serde_json::to_string_pretty(&serde_json::Value::Object(s))? + "\n",
-    )
-    .with_context(|| format!("writing {}", path.display()))?;
+        (serde_json::to_string_pretty(&serde_json::Value::Object(s))? + "\n").as_bytes(),
+    )?;
     if let Some(p) = &params {
-        let path = args.out.join("vehicle.toml");
-        std::fs::write(&path, toml::to_string(p)?).with_context(|| format!("writing {}", path.display()))?;
+        let path = out.join("vehicle.toml");
+        capsimo::io::write_atomic(&path, toml::to_string(p)?.as_bytes())?;
     }
-    println!(
+    super::plan::commit(out_dir)?;
+    super::outln!(
         "{} on {}: {:.2} l/100 km over {:.2} km, speed error RMS {:.2} km/h (power-limited {:.1} s), energy balance {}, {:.0}× real time → {}",
         args.model,
         cycle.name,
