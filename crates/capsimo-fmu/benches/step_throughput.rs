@@ -21,9 +21,10 @@ fn run_100(m: &mut dyn DynamicModel, vr: usize, fuel: usize) -> f64 {
 }
 
 fn bench(c: &mut Criterion) {
+    // Without the library there is nothing to measure: fail, never report a bench that did not run.
     let Some(library) = locate_library() else {
-        eprintln!("libcapsimo_fmu.so not found next to the bench binary; skipping");
-        return;
+        eprintln!("libcapsimo_fmu.so not found next to the bench binary: build it with `cargo bench -p capsimo-fmu`");
+        std::process::exit(1);
     };
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("parallel.fmu");

@@ -29,6 +29,8 @@ fn fmpy_python() -> Option<PathBuf> {
 fn compare(ours: &Trajectory, theirs: &InputTable) -> f64 {
     assert_eq!(ours.names, theirs.names, "same output columns");
     assert_eq!(ours.rows.len(), theirs.times_s.len(), "same number of rows");
+    // An empty comparison would pass without checking anything.
+    assert!(!ours.names.is_empty() && ours.rows.len() > 10, "nothing to compare");
     let mut worst = 0.0f64;
     for (k, row) in ours.rows.iter().enumerate() {
         assert!(
