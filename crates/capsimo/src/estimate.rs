@@ -43,10 +43,13 @@ pub const SIM_S_PER_POINT_ICE: f64 = 1.55;
 /// As [`SIM_S_PER_POINT_ICE`] for f_EM: 54,762 of 1,421,775 points for
 /// 636,925 s, 0.45 s per grid point.
 pub const SIM_S_PER_POINT_EM: f64 = 0.45;
-/// Backward-pass (state, control) evaluations per second and thread of the
-/// real DP (table fill with map lookups included), from `cargo bench -p
-/// capsimo-vehicles --bench dp_default_study` on the 2-core CI machine.
-pub const DP_EVALUATIONS_PER_S_PER_THREAD: f64 = 6.0e7;
+/// (State, control) evaluations per second and thread of the real DP, end to
+/// end (problem build, table fill with map lookups, backward and forward pass):
+/// `cargo bench -p capsimo-vehicles --bench dp_default_study` measured 7.2e7
+/// evaluations in 3.07 s on 2 threads of the shared 2-core machine (load
+/// average about 5); an idle machine is several times faster, so the DP's wall
+/// time is a generous figure.
+pub const DP_EVALUATIONS_PER_S_PER_THREAD: f64 = 1.2e7;
 /// DP solves of one hybrid configuration in `capsimo run`: the optimum, the
 /// penalty comparison, the rule-based comparison and the optimum at the
 /// replay's final soc.
@@ -112,10 +115,13 @@ pub struct Line {
     pub what: String,
     /// The sizes, as text (grid points, stages, tables).
     pub detail: String,
-    /// Memory held until the report is written [bytes].
+    /// Memory held until the report is written [bytes], when every refinement runs.
     pub kept_bytes: f64,
-    /// Memory held while this piece runs [bytes], on top of what is kept.
+    /// Memory held while this piece runs [bytes], on top of what is kept, when every refinement runs.
     pub working_bytes: f64,
+    /// The same two without refinement (the first round's grid) [bytes].
+    pub kept_bytes_first: f64,
+    pub working_bytes_first: f64,
     /// Model time it simulates when no refinement is needed [s].
     pub simulated_s: f64,
     /// Wall time at the measured rates when no refinement is needed [s].
@@ -169,25 +175,40 @@ pub fn memory_limit(study: Option<&Study>) -> (f64, String) {
     }
 }
 
-/// Model seconds a fresh instance simulates per wall second: 20 s of model time
-/// at the communication step, driving at 10 m/s when the model takes a speed
-/// reference. The generator steps the model the same way, so this is its rate
-/// per worker (the detector's and the bookkeeping's cost is small beside it).
-pub fn measure_model_rate(factory: &dyn ModelFactory, comm_step_s: f64) -> Result<f64> {
-    let model = factory.create().map_err(|e| Error::Model {
-        model: factory.identity().name,
-        message: format!("create: {}", e.0),
-    })?;
-    let mut m = BoundModel::new(model, &factory.spec())?;
-    m.reset()?;
-    if m.has(Role::SpeedRef) {
-        m.set(Role::SpeedRef, 10.0)?;
-    }
+/// Model seconds one instance simulates per wall second while `workers`
+/// instances run at once, as map generation runs them: each steps 20 s of model
+/// time at the communication step, driving at 10 m/s when the model takes a
+/// speed reference. Measured in parallel so that the cores' load (other
+/// processes, the workers themselves) is in the figure. The generator steps the
+/// model the same way; its own bookkeeping and the detector cost little beside it.
+pub fn measure_model_rate(factory: &dyn ModelFactory, comm_step_s: f64, workers: usize) -> Result<f64> {
     let steps = (20.0 / comm_step_s).ceil().clamp(1.0, 10_000.0) as usize;
+    let one = || -> Result<()> {
+        let model = factory.create().map_err(|e| Error::Model {
+            model: factory.identity().name,
+            message: format!("create: {}", e.0),
+        })?;
+        let mut m = BoundModel::new(model, &factory.spec())?;
+        m.reset()?;
+        if m.has(Role::SpeedRef) {
+            m.set(Role::SpeedRef, 10.0)?;
+        }
+        for _ in 0..steps {
+            m.step(comm_step_s)?;
+        }
+        Ok(())
+    };
     let t0 = std::time::Instant::now();
-    for _ in 0..steps {
-        m.step(comm_step_s)?;
-    }
+    std::thread::scope(|s| {
+        let handles: Vec<_> = (0..workers.max(1)).map(|_| s.spawn(one)).collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(Error::Other("a timing worker panicked".into())))
+            })
+            .collect::<Result<Vec<()>>>()
+    })?;
     let wall = t0.elapsed().as_secs_f64().max(1e-6);
     Ok(steps as f64 * comm_step_s / wall)
 }
@@ -332,6 +353,8 @@ impl StudyEstimate {
                             ),
                             kept_bytes: nr * MAP_BYTES_PER_POINT_KEPT,
                             working_bytes: nr * MAP_BYTES_PER_POINT_MAKING,
+                            kept_bytes_first: n0 * MAP_BYTES_PER_POINT_KEPT,
+                            working_bytes_first: n0 * MAP_BYTES_PER_POINT_MAKING,
                             simulated_s: n0 * per_pt,
                             wall_s: n0 * per_pt / rate,
                             simulated_s_max: nr * per_pt,
@@ -360,6 +383,8 @@ impl StudyEstimate {
                         ),
                         kept_bytes: 2.0 * samples * CYCLE_BYTES_PER_SAMPLE,
                         working_bytes: samples * CYCLE_BYTES_PER_SAMPLE,
+                        kept_bytes_first: 2.0 * samples * CYCLE_BYTES_PER_SAMPLE,
+                        working_bytes_first: samples * CYCLE_BYTES_PER_SAMPLE,
                         simulated_s: runs * plan.cycle_duration_s,
                         wall_s: runs * plan.cycle_duration_s / one_rate,
                         simulated_s_max: runs_max * plan.cycle_duration_s,
@@ -385,6 +410,8 @@ impl StudyEstimate {
                     detail: format!("{map_points} map points, a trace of {trace_duration_s} s"),
                     kept_bytes: *map_points as f64 * MAP_BYTES_PER_POINT_KEPT,
                     working_bytes: 0.0,
+                    kept_bytes_first: *map_points as f64 * MAP_BYTES_PER_POINT_KEPT,
+                    working_bytes_first: 0.0,
                     simulated_s: 0.0,
                     wall_s: 0.0,
                     simulated_s_max: 0.0,
@@ -414,6 +441,8 @@ impl StudyEstimate {
                     detail: format!("{} stages of {} s", count(stages), opt.dt_s),
                     kept_bytes: stages * DP_BYTES_PER_STAGE,
                     working_bytes: 0.0,
+                    kept_bytes_first: stages * DP_BYTES_PER_STAGE,
+                    working_bytes_first: 0.0,
                     simulated_s: 0.0,
                     wall_s: 0.0,
                     simulated_s_max: 0.0,
@@ -465,6 +494,8 @@ impl StudyEstimate {
                 ),
                 kept_bytes: stages * DP_BYTES_PER_STAGE,
                 working_bytes: cost_to_go + policy + tables + problem,
+                kept_bytes_first: stages * DP_BYTES_PER_STAGE,
+                working_bytes_first: cost_to_go + policy + tables + problem,
                 simulated_s: 0.0,
                 wall_s: dp_wall,
                 simulated_s_max: 0.0,
@@ -479,10 +510,18 @@ impl StudyEstimate {
         }
     }
 
-    /// Peak memory [bytes]: everything kept, plus the largest working set.
+    /// Peak memory when every refinement the study allows runs [bytes]:
+    /// everything kept, plus the largest working set. This is what [`StudyEstimate::check`] checks.
     pub fn peak_bytes(&self) -> f64 {
         let kept: f64 = self.lines.iter().map(|l| l.kept_bytes).sum();
         let working = self.lines.iter().map(|l| l.working_bytes).fold(0.0, f64::max);
+        kept + working
+    }
+
+    /// Peak memory when no refinement is needed [bytes].
+    pub fn peak_bytes_first(&self) -> f64 {
+        let kept: f64 = self.lines.iter().map(|l| l.kept_bytes_first).sum();
+        let working = self.lines.iter().map(|l| l.working_bytes_first).fold(0.0, f64::max);
         kept + working
     }
 
@@ -567,10 +606,11 @@ impl std::fmt::Display for StudyEstimate {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "estimate: {} of model time, wall time about {} (up to {} if every refinement runs); \
-             peak memory up to {} (limit {})",
+            "estimate: {} of model time, wall time about {}, peak memory {} (if every refinement runs: {} and {}; \
+             memory limit {})",
             duration(self.simulated_s()),
             duration(self.wall_s()),
+            bytes(self.peak_bytes_first()),
             duration(self.wall_s_max()),
             bytes(self.peak_bytes()),
             bytes(self.limit_bytes),

@@ -29,21 +29,22 @@ pub fn model_plan(study: &Study, c: &Configuration, factory: &dyn ModelFactory) 
     }
     let gears = capsimo::simplify::model_gears(factory, &study.simplify)
         .with_context(|| format!("configuration '{}': finding its gears", c.name))?;
-    let model_rate = measure_model_rate(factory, study.simplify.comm_step_s)
-        .with_context(|| format!("configuration '{}': timing the model", c.name))?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let want = if study.simplify.threads == 0 {
         cores
     } else {
         study.simplify.threads
     };
+    let workers = want.clamp(1, factory.max_instances().max(1));
+    let model_rate = measure_model_rate(factory, study.simplify.comm_step_s, workers)
+        .with_context(|| format!("configuration '{}': timing the model", c.name))?;
     Ok(ConfigPlan {
         name: c.name.clone(),
         powertrain: c.powertrain,
         source: Source::Model {
             gears: gears.len(),
             model_rate,
-            workers: want.clamp(1, factory.max_instances().max(1)),
+            workers,
         },
     })
 }
