@@ -24,8 +24,9 @@ pub fn model_plan(study: &Study, c: &Configuration, factory: &dyn ModelFactory) 
             &bound,
             (study.optimize.soc_min, study.optimize.soc_max),
             &study.simplify.soc_levels,
+            &study.origin,
         )
-        .map_err(|e| anyhow::anyhow!("{}: configuration '{}': {e}", study.origin, c.name))?;
+        .with_context(|| format!("configuration '{}'", c.name))?;
     }
     let gears = capsimo::simplify::model_gears(factory, &study.simplify)
         .with_context(|| format!("configuration '{}': finding its gears", c.name))?;

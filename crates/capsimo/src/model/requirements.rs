@@ -192,8 +192,14 @@ pub fn check_requirements(
 /// and `soc_max`: outside it the model's own protection acts (the controller
 /// stops charging or discharging, the pack's limits bind), so maps and an
 /// optimum there describe no pack the model has. The error names the study
-/// field (`optimize.soc_min`, `optimize.soc_max` or `simplify.soc_levels`).
-pub fn check_soc_window(model: &super::BoundModel, window: (f64, f64), levels: &[f64]) -> crate::Result<()> {
+/// field (`optimize.soc_min`, `optimize.soc_max` or `simplify.soc_levels`) of
+/// the study file `origin`.
+pub fn check_soc_window(
+    model: &super::BoundModel,
+    window: (f64, f64),
+    levels: &[f64],
+    origin: &str,
+) -> crate::Result<()> {
     if !(model.has(Role::SocMin) && model.has(Role::SocMax)) {
         return Ok(());
     }
@@ -203,7 +209,7 @@ pub fn check_soc_window(model: &super::BoundModel, window: (f64, f64), levels: &
     }
     let bad = |field: &str, what: String| {
         crate::Error::config(
-            "study",
+            origin,
             field,
             format!(
                 "{what} lies outside the usable window [{lo}, {hi}] of the pack of model '{}' (roles soc_min, soc_max); \

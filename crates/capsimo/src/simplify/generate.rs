@@ -170,7 +170,7 @@ pub fn generate(job: &Job<'_>, observer: &dyn Observer) -> Result<SimplifyOutcom
             m.require(ChainRunner::required_roles(k), &format!("the {k} map"))?;
         }
         if kinds.contains(&MapKind::Em) {
-            crate::model::check_soc_window(&m, job.soc_window, &job.settings.soc_levels)?;
+            crate::model::check_soc_window(&m, job.soc_window, &job.settings.soc_levels, "study")?;
         }
     }
     let gears = resolve_gears(job)?;
