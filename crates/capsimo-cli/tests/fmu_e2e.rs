@@ -103,7 +103,16 @@ fn simplify(study: &Path, out: &Path, extra: &[&str]) -> Output {
 }
 
 /// The map and validation files a simplify run writes, by name.
-const MAP_FILES: [&str; 4] = ["f_ice.csv", "f_em.csv", "validation_f_ice.csv", "validation_f_em.csv"];
+/// (f_EM is validated with soc held at the lowest, middle and highest soc of the window.)
+const MAP_FILES: [&str; 7] = [
+    "f_ice.csv",
+    "f_em.csv",
+    "f_aux.csv",
+    "validation_f_ice.csv",
+    "validation_f_em-soc0.40.csv",
+    "validation_f_em-soc0.50.csv",
+    "validation_f_em-soc0.60.csv",
+];
 
 fn assert_same_files(a: &Path, b: &Path, what: &str) {
     for f in MAP_FILES {
@@ -178,7 +187,7 @@ fn simplify_and_run_through_the_fmu_equal_the_builtin_model() {
     let model = &report["configurations"][0]["model"]["name"];
     assert!(model.as_str().unwrap().contains("parallel"), "{model}");
     // Figure 7 of each map, as SVG and PNG
-    for m in ["f_ice", "f_em"] {
+    for m in ["f_ice", "f_em-soc0.40", "f_em-soc0.50", "f_em-soc0.60"] {
         let svg = std::fs::read_to_string(o_fmu.join(format!("parallel/validation_{m}.svg"))).unwrap();
         assert!(svg.starts_with("<svg") && svg.contains("quasi-static model"), "{m}.svg");
         let png = std::fs::read(o_fmu.join(format!("parallel/validation_{m}.png"))).unwrap();

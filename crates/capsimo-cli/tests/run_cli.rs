@@ -128,11 +128,11 @@ fn optimize_the_shipped_example() {
     for key in ["soc_points", "control_points", "stages", "wall_s", "evaluations_per_s"] {
         assert!(r["dp"][key].as_f64().unwrap() > 0.0, "dp.{key}");
     }
-    // The DP is no worse than the rule-based controller at the same final soc.
-    assert_eq!(
-        r["extra"]["parallel"]["rule_based"]["dp_no_worse"],
-        serde_json::json!(true)
-    );
+    // A check that can fail: the DP against brute force on a slice of this very problem.
+    let bf = &r["extra"]["parallel"]["dp_vs_brute_force"];
+    assert_eq!(bf["passed"], serde_json::json!(true), "{bf}");
+    assert!(bf["sequences"].as_u64().unwrap() > 100, "{bf}");
+    assert_hybrid_figures_complete(&cfg[1]);
     let csv = std::fs::read_to_string(out.join("trajectories.csv")).unwrap();
     assert!(csv.starts_with("time_s,") && csv.contains("parallel.soc_start") && csv.contains("parallel.F_EM_n"));
     for f in [
@@ -147,6 +147,31 @@ fn optimize_the_shipped_example() {
     assert_no_nan(&out);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("l/100 km") && stdout.contains("parallel"), "{stdout}");
+}
+
+/// Every fuel figure of a hybrid in a charge-sustaining study carries its final
+/// soc, a charge-corrected value and its soc range; the optimum's correction is
+/// itself (it ends at soc_0), and the charge correction's slope agrees with the
+/// DP's own marginal value of charge.
+fn assert_hybrid_figures_complete(c: &serde_json::Value) {
+    let figs = c["figures"].as_array().expect("figures");
+    assert!(figs.len() >= 4, "{figs:?}");
+    for f in figs {
+        let what = f["what"].as_str().unwrap();
+        assert!(f["soc_final"].as_f64().is_some(), "{what}: no final soc");
+        assert!(
+            f["charge_corrected_l_per_100km"].as_f64().is_some(),
+            "{what}: no charge-corrected figure: {f}"
+        );
+    }
+    let opt = &figs[0];
+    assert_eq!(opt["what"], "optimum");
+    let (l, cc) = (
+        opt["fuel_l_per_100km"].as_f64().unwrap(),
+        opt["charge_corrected_l_per_100km"].as_f64().unwrap(),
+    );
+    assert!((l - cc).abs() < 1e-6 * l, "{l} vs {cc}");
+    assert_eq!(c["fuel_l_per_100km_charge_corrected"].as_f64(), Some(cc));
 }
 
 #[test]
@@ -348,7 +373,44 @@ control_points = 31
     assert!(p["fuel_l_per_100km_replayed"].as_f64().unwrap() > 0.0);
     assert!(r["improvement_percent"].as_f64().is_some());
     assert!(out.join("parallel/trace.csv").is_file() && out.join("parallel/f_em.json").is_file());
-    assert!(out.join("plots/validation-parallel-f_em.svg").is_file());
+    // f_EM validated at the lowest, middle and highest soc of the window
+    for soc in ["0_40", "0_50", "0_60"] {
+        assert!(
+            out.join(format!("plots/validation-parallel-f_em-soc{soc}.svg"))
+                .is_file(),
+            "{soc}"
+        );
+    }
+    assert!(
+        out.join("parallel/f_aux.json").is_file(),
+        "the no-traction drain map is written"
+    );
+    assert_hybrid_figures_complete(p);
+    // The replay and the own controller are figures of their own, each with the soc
+    // range it went through and whether it left the window.
+    let figs = p["figures"].as_array().unwrap();
+    for what in ["optimum replayed in the dynamic model", "own controller"] {
+        let f = figs
+            .iter()
+            .find(|f| f["what"] == what)
+            .unwrap_or_else(|| panic!("{what}"));
+        assert!(
+            f["soc_min"].as_f64().is_some() && f["leaves_soc_window"].is_boolean(),
+            "{f}"
+        );
+    }
+    // The headline is set against the paper's with measured figures.
+    let against = r["extra"]["against_the_paper"].as_str().unwrap();
+    assert!(
+        against.contains("18 %") && against.contains("stop-start") && against.contains("starts"),
+        "{against}"
+    );
+    for v in r["extra"]["parallel"]["assumption_variants"].as_array().unwrap() {
+        assert!(
+            v["fuel_l_per_100km"].as_f64().is_some() || v["error"].is_string(),
+            "{v}"
+        );
+    }
     assert_no_nan(&out);
     // The second run reuses the cached maps.
     let o2 = capsimo(&["run", study.to_str().unwrap(), "--out", out.to_str().unwrap()]);

@@ -228,7 +228,7 @@ pub fn validation_of(config: &str, v: &capsimo::simplify::Validation) -> Figure 
     };
     let d: Vec<f64> = v.trace.dynamic.iter().map(|x| x * scale).collect();
     let q: Vec<f64> = v.trace.quasi_static.iter().map(|x| x * scale).collect();
-    let id: String = format!("validation-{config}-{}", v.map.name())
+    let id: String = format!("validation-{config}-{}", v.label())
         .chars()
         .map(|c| {
             if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
@@ -240,13 +240,21 @@ pub fn validation_of(config: &str, v: &capsimo::simplify::Validation) -> Figure 
         .collect();
     let mut f = validation(
         &id,
-        &format!("Validation of {} ({config}), fit {:.1} %", v.map.name(), v.fit_percent),
+        &format!(
+            "Validation of {} ({config}{}), fit {:.1} %",
+            v.map.name(),
+            v.soc_hold.map(|s| format!(", soc held at {s:.2}")).unwrap_or_default(),
+            v.fit_percent
+        ),
         label,
         &v.trace.time_s,
         &d,
         &q,
     );
-    f.caption.push_str(&format!(" Coverage {:.1} %.", 100.0 * v.coverage));
+    f.caption.push_str(&format!(
+        " Coverage {:.1} % (eq. 18 over the whole cycle: a sample the map cannot replay counts as the mean).",
+        100.0 * v.coverage
+    ));
     f
 }
 

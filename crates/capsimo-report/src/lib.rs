@@ -47,6 +47,36 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ReportError + '_ {
     }
 }
 
+/// One fuel figure of a configuration, with everything it needs to be read:
+/// a hybrid's fuel is meaningless without its final soc, so each carries it,
+/// the charge-corrected fuel (net battery energy zero) or why there is none,
+/// and how far soc left the window on the way.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FuelFigure {
+    /// What the figure is (`optimum`, `optimum replayed in the dynamic model`, …).
+    pub what: String,
+    /// `quasi-static` or `dynamic`.
+    pub model: String,
+    pub fuel_l_per_100km: f64,
+    pub fuel_kg: f64,
+    /// Final soc (None for a conventional car).
+    pub soc_final: Option<f64>,
+    /// Fuel corrected to net battery energy zero [l/100 km] (see `charge_correction`).
+    pub charge_corrected_l_per_100km: Option<f64>,
+    /// Net battery energy of the run, soc_final − soc_initial in kWh (> 0 charged) [kWh].
+    pub net_battery_kwh: Option<f64>,
+    /// Electricity taken from the battery per distance [kWh/100 km] (charge-depleting studies).
+    pub electricity_kwh_per_100km: Option<f64>,
+    /// Lowest and highest soc on the way.
+    pub soc_min: Option<f64>,
+    pub soc_max: Option<f64>,
+    /// Whether soc left [soc_min, soc_max] of the study.
+    pub leaves_soc_window: Option<bool>,
+    /// Why a figure above is missing, or what the reader must know.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub notes: Vec<String>,
+}
+
 /// One configuration's numbers in results.json.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ConfigurationResult {
@@ -71,6 +101,16 @@ pub struct ConfigurationResult {
     pub distance_km: f64,
     /// Improvement over the baseline [%] (null for the baseline).
     pub improvement_percent: Option<f64>,
+    /// The optimum corrected to net battery energy zero [l/100 km] (null when not
+    /// corrected; the figure's notes say why).
+    #[serde(default)]
+    pub fuel_l_per_100km_charge_corrected: Option<f64>,
+    /// Improvement of the charge-corrected optimum over the baseline [%].
+    #[serde(default)]
+    pub improvement_charge_corrected_percent: Option<f64>,
+    /// Every fuel figure of the configuration, each with its final soc and charge-corrected value.
+    #[serde(default)]
+    pub figures: Vec<FuelFigure>,
 }
 
 /// DP size and speed in results.json.
@@ -127,9 +167,31 @@ impl Results {
                 ("fuel_l_per_100km_own_controller", c.fuel_l_per_100km_own_controller),
                 ("soc_final_own_controller", c.soc_final_own_controller),
                 ("improvement_percent", c.improvement_percent),
+                ("fuel_l_per_100km_charge_corrected", c.fuel_l_per_100km_charge_corrected),
+                (
+                    "improvement_charge_corrected_percent",
+                    c.improvement_charge_corrected_percent,
+                ),
             ] {
                 if let Some(v) = v {
                     chk(f(n), v)?;
+                }
+            }
+            for (j, g) in c.figures.iter().enumerate() {
+                let f = |x: &str| format!("configurations[{i}].figures[{j}].{x}");
+                chk(f("fuel_l_per_100km"), g.fuel_l_per_100km)?;
+                chk(f("fuel_kg"), g.fuel_kg)?;
+                for (n, v) in [
+                    ("soc_final", g.soc_final),
+                    ("charge_corrected_l_per_100km", g.charge_corrected_l_per_100km),
+                    ("net_battery_kwh", g.net_battery_kwh),
+                    ("electricity_kwh_per_100km", g.electricity_kwh_per_100km),
+                    ("soc_min", g.soc_min),
+                    ("soc_max", g.soc_max),
+                ] {
+                    if let Some(v) = v {
+                        chk(f(n), v)?;
+                    }
                 }
             }
         }
@@ -248,6 +310,9 @@ mod tests {
                 soc_final_own_controller: None,
                 distance_km: 11.0,
                 improvement_percent: None,
+                fuel_l_per_100km_charge_corrected: None,
+                improvement_charge_corrected_percent: None,
+                figures: vec![],
             }],
             improvement_percent: None,
             dp: None,

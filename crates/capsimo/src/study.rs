@@ -79,6 +79,11 @@ pub struct MapFiles {
     pub f_ice: PathBuf,
     #[serde(default)]
     pub f_em: Option<PathBuf>,
+    /// The hybrid's no-traction drain f_aux(gear, v_w, soc) → dsoc_dt (optional;
+    /// without it d soc/dt is 0 wherever the machine gives no force and f_EM has
+    /// no value, and the report says so).
+    #[serde(default)]
+    pub f_aux: Option<PathBuf>,
 }
 
 /// `[simplify]`: the grid and the simulation settings of map generation
@@ -105,6 +110,9 @@ pub struct SimplifySettings {
     pub steady: SteadySettings,
     /// Validation threshold fit_lim [%] (Section 3.7, default 80).
     pub fit_lim_percent: f64,
+    /// Refinement also runs while a validated map replays less than this share
+    /// of the cycle [%] (default 95).
+    pub coverage_lim_percent: f64,
     /// Maximum number of grid-halving refinement rounds (Section 3.6.2).
     pub max_refinements: usize,
     /// Worker threads (0 = all cores). Results do not depend on it.
@@ -125,6 +133,7 @@ impl Default for SimplifySettings {
             point_time_cap_s: 60.0,
             steady: SteadySettings::default(),
             fit_lim_percent: 80.0,
+            coverage_lim_percent: 95.0,
             max_refinements: 2,
             threads: 0,
         }
@@ -180,6 +189,17 @@ pub struct OptimizeSettings {
     pub control_points: usize,
     /// DP time step (the set T) [s].
     pub dt_s: f64,
+    /// Launch rule for f_ICE maps from elsewhere (maps capsimo made always use it):
+    /// below the lowest speed line a gear's map defines, the engine runs as on that
+    /// line, its clutch slipping at idle. `false`: such points are outside f_ICE
+    /// (a conventional car then cannot launch in that gear: its replay stops with
+    /// an error naming the step; a hybrid launches on its machine).
+    pub launch_clutch_slip: bool,
+    /// Battery energy per unit soc [kWh] (capacity × mean open-circuit voltage),
+    /// to state battery energy in kWh (net energy of each run, kWh/100 km of a
+    /// charge-depleting study). Optional: without it those figures are given in
+    /// soc instead, and the report says so.
+    pub battery_energy_kwh: Option<f64>,
 }
 
 impl Default for OptimizeSettings {
@@ -196,6 +216,8 @@ impl Default for OptimizeSettings {
             soc_points: 401,
             control_points: 201,
             dt_s: 1.0,
+            launch_clutch_slip: true,
+            battery_energy_kwh: None,
         }
     }
 }
@@ -349,6 +371,9 @@ impl Study {
         if !(s.fit_lim_percent > 0.0 && s.fit_lim_percent <= 100.0) {
             return Err(self.err("simplify.fit_lim_percent", "must lie in (0, 100]"));
         }
+        if !(s.coverage_lim_percent >= 0.0 && s.coverage_lim_percent <= 100.0) {
+            return Err(self.err("simplify.coverage_lim_percent", "must lie in [0, 100]"));
+        }
         let o = &self.optimize;
         if o.criterion != "fuel" {
             return Err(self.err(
@@ -387,6 +412,14 @@ impl Study {
         positive(self, "optimize.dt_s", o.dt_s)?;
         if !(o.penalty.is_finite() && o.penalty >= 0.0) {
             return Err(self.err("optimize.penalty", "must be finite and ≥ 0"));
+        }
+        if let Some(e) = o.battery_energy_kwh {
+            if !(e.is_finite() && e > 0.0) {
+                return Err(self.err(
+                    "optimize.battery_energy_kwh",
+                    format!("must be a positive finite number (got {e})"),
+                ));
+            }
         }
         Ok(())
     }
@@ -452,6 +485,11 @@ mod tests {
             ("[simplify.steady]\ntolerance = 2.0\n", "simplify.steady.tolerance"),
             ("[optimize]\ncriterion = \"nox\"\n", "optimize.criterion"),
             ("[simplify]\nsoc_levels = [0.6, 0.5]\n", "simplify.soc_levels[1]"),
+            (
+                "[simplify]\ncoverage_lim_percent = 120.0\n",
+                "simplify.coverage_lim_percent",
+            ),
+            ("[optimize]\nbattery_energy_kwh = -2.0\n", "optimize.battery_energy_kwh"),
         ] {
             let e = with(extra).unwrap_err().to_string();
             assert!(e.contains("t.toml") && e.contains(field), "{extra:?} -> {e}");

@@ -54,14 +54,12 @@ fn run(cache: Option<&Path>, obs: &dyn Observer) -> capsimo::Result<SimplifyOutc
 }
 
 fn bits(q: &QuasiStaticMap) -> Vec<u64> {
-    let l = q.limits.as_ref().expect("maps carry limits");
-    q.map
-        .data()
-        .iter()
-        .chain(l.min())
-        .chain(l.max())
-        .map(|x| x.to_bits())
-        .collect()
+    // f_ICE and f_EM carry limits; the no-traction drain f_aux (one force, 0 N) has none.
+    let (lo, hi): (&[f64], &[f64]) = match &q.limits {
+        Some(l) => (l.min(), l.max()),
+        None => (&[], &[]),
+    };
+    q.map.data().iter().chain(lo).chain(hi).map(|x| x.to_bits()).collect()
 }
 
 fn journal_lines(dir: &Path) -> usize {
@@ -118,7 +116,7 @@ fn interrupted_run_resumes_bit_identically() {
         r0.chains_from_journal, kept,
         "finished chains are loaded, not recomputed"
     );
-    for kind in ["f_ice", "f_em"] {
+    for kind in ["f_ice", "f_aux", "f_em"] {
         assert_eq!(
             bits(resumed.maps.get(kind).unwrap()),
             bits(reference.maps.get(kind).unwrap()),

@@ -122,22 +122,27 @@ fn maps_match_the_analytic_steady_state_and_limits() {
                 } else {
                     p.em_force_max(*g, v)
                 };
-                let k = gi * grid.axes()[1].len() + vi;
-                let hi = lim.max()[k];
-                if max < p.road_n(v) {
-                    assert!(hi.is_nan() || hi <= max, "{kind} g{g} v{v}: {hi}");
-                    continue;
-                }
-                assert!(
-                    hi <= max + 1e-9 && hi > max - 2.0 * s.force_step_n,
-                    "{kind} g{g} v{v}: F_max {hi} vs {max}"
-                );
-                if kind == "f_em" {
-                    let lo = lim.min()[k];
+                // f_EM's limits are stored per soc level, f_ICE's per (gear, speed).
+                let ns = lim.trailing_len();
+                assert_eq!(ns, if kind == "f_em" { 3 } else { 1 }, "{kind}");
+                for si in 0..ns {
+                    let k = (gi * grid.axes()[1].len() + vi) * ns + si;
+                    let hi = lim.max()[k];
+                    if max < p.road_n(v) {
+                        assert!(hi.is_nan() || hi <= max, "{kind} g{g} v{v}: {hi}");
+                        continue;
+                    }
                     assert!(
-                        lo >= -max - 1e-9 && lo < -max + 2.0 * s.force_step_n,
-                        "{kind} g{g} v{v}: F_min {lo}"
+                        hi <= max + 1e-9 && hi > max - 2.0 * s.force_step_n,
+                        "{kind} g{g} v{v} soc #{si}: F_max {hi} vs {max}"
                     );
+                    if kind == "f_em" {
+                        let lo = lim.min()[k];
+                        assert!(
+                            lo >= -max - 1e-9 && lo < -max + 2.0 * s.force_step_n,
+                            "{kind} g{g} v{v} soc #{si}: F_min {lo}"
+                        );
+                    }
                 }
             }
         }
@@ -167,7 +172,10 @@ fn maps_do_not_depend_on_the_thread_count() {
 fn validation_fit_is_high_on_the_toy_model() {
     let out = run(&settings(2, Vec::new()), Some(&cycle()));
     assert_eq!(out.report.gears, vec![1, 2, 3, 4, 5]);
-    assert_eq!(out.validations.len(), 2);
+    // f_ICE once, f_EM at the lowest, middle and highest soc of the window.
+    assert_eq!(out.validations.len(), 4);
+    let holds: Vec<Option<f64>> = out.validations.iter().map(|v| v.soc_hold).collect();
+    assert_eq!(holds, vec![None, Some(0.4), Some(0.5), Some(0.6)]);
     for v in &out.validations {
         assert!(v.fit_percent >= 85.0, "{:?}: fit {} %", v.map, v.fit_percent);
         assert!(v.coverage > 0.9, "{:?}: coverage {}", v.map, v.coverage);
@@ -181,7 +189,13 @@ fn a_low_fit_halves_the_grid_and_simulates_only_new_points() {
     s.fit_lim_percent = 99.9;
     s.max_refinements = 1;
     let out = run(&s, Some(&cycle()));
-    for r in &out.report.maps {
+    // f_aux is not validated and so never refined.
+    for r in out
+        .report
+        .maps
+        .iter()
+        .filter(|r| r.map != capsimo::simplify::MapKind::Aux)
+    {
         assert_eq!(r.rounds.len(), 2, "{:?}", r.map);
         let (r0, r1) = (&r.rounds[0], &r.rounds[1]);
         assert_eq!(r1.speed_step_mps, r0.speed_step_mps / 2.0);

@@ -3,6 +3,7 @@
 pub mod check_model;
 pub mod cycles;
 pub mod fmu;
+pub mod hybrid_report;
 pub mod optimize;
 pub mod run;
 pub mod simplify;

@@ -6,11 +6,12 @@
 
 use std::path::{Path, PathBuf};
 
+use super::hybrid_report;
 use anyhow::{bail, Context};
 use capsimo::map::{names, read_csv, read_json, read_mat, read_npz, CsvLayout, MapMeta, MapSet, QuasiStaticMap};
 use capsimo::model::Powertrain;
 use capsimo::optimize::{convergence, evaluate_conventional, evaluate_hybrid, DpSetup, HybridEvaluation};
-use capsimo::quasistatic::{l_per_100km, EmMap, IceMap, Run, Stage, Trace};
+use capsimo::quasistatic::{drain_unknown, l_per_100km, EmMap, IceMap, Run, Stage, Trace};
 use capsimo::sim::CycleRun;
 use capsimo::simplify::Validation;
 use capsimo::study::{FinalState, Study};
@@ -48,20 +49,6 @@ pub struct Prepared {
 /// `Ok(None)` when the configuration has no dynamic model.
 pub type Replayer<'a> = &'a dyn Fn(&str, &capsimo::optimize::SplitPlan<'_>) -> anyhow::Result<Option<CycleRun>>;
 
-/// A configuration after evaluation.
-pub struct Evaluated {
-    pub prepared: Prepared,
-    pub stages: Vec<Stage>,
-    /// The quasi-static run: the optimum (hybrid) or the f_ICE replay (conventional).
-    pub run: Run,
-    pub hybrid: Option<HybridEvaluation>,
-    pub clamped_stages: usize,
-    pub replay: Option<CycleRun>,
-    /// The quasi-static optimum forced to end at the replay's final soc [l/100 km],
-    /// so that the replay can be compared at equal battery energy.
-    pub predicted_at_replay_soc: Option<f64>,
-}
-
 fn load_map(path: &Path, kind: &str) -> anyhow::Result<QuasiStaticMap> {
     let ext = path
         .extension()
@@ -79,7 +66,13 @@ fn load_map(path: &Path, kind: &str) -> anyhow::Result<QuasiStaticMap> {
                 discrete: vec![names::GEAR.to_string()],
             };
             let map = read_csv(path, &layout)?;
-            QuasiStaticMap::with_region_limits(MapMeta::new(kind, None, path.display().to_string()), map, 2)?
+            let meta = MapMeta::new(kind, None, path.display().to_string());
+            if kind == names::F_AUX {
+                // (gear, v_w, soc): no load axis, no limits
+                QuasiStaticMap::new(meta, map)
+            } else {
+                QuasiStaticMap::with_region_limits(meta, map, 2)?
+            }
         }
         _ => bail!(
             "{}: unknown map format (use the native .json, the long-format .csv, .mat or .npz)",
@@ -114,6 +107,10 @@ pub fn prepare_from_files(study: &Study) -> anyhow::Result<Vec<Prepared>> {
             let p = study.resolve(e);
             set.insert(load_map(&p, names::F_EM).with_context(|| format!("configuration '{}': maps.f_em", c.name))?);
         }
+        if let Some(a) = &m.f_aux {
+            let p = study.resolve(a);
+            set.insert(load_map(&p, names::F_AUX).with_context(|| format!("configuration '{}': maps.f_aux", c.name))?);
+        }
         let tp = study.resolve(t);
         let trace = Trace::from_csv_path(&tp).with_context(|| format!("configuration '{}': trace", c.name))?;
         out.push(Prepared {
@@ -128,6 +125,37 @@ pub fn prepare_from_files(study: &Study) -> anyhow::Result<Vec<Prepared>> {
     Ok(out)
 }
 
+/// A configuration after evaluation.
+pub struct Evaluated {
+    pub prepared: Prepared,
+    pub stages: Vec<Stage>,
+    /// The quasi-static run: the optimum (hybrid) or the f_ICE replay (conventional).
+    pub run: Run,
+    pub hybrid: Option<HybridEvaluation>,
+    pub clamped_stages: usize,
+    pub replay: Option<CycleRun>,
+    /// The quasi-static optimum forced to end at the replay's final soc [l/100 km],
+    /// so that the replay can be compared at equal battery energy; or why it cannot be.
+    pub predicted_at_replay_soc: Option<Result<f64, String>>,
+    /// Stages of the optimum where the machine gives no force and neither f_EM nor
+    /// a drain map knows d soc/dt (read as 0); only without an f_aux map.
+    pub drain_unknown_stages: usize,
+    /// The launch speed per gear of f_ICE (None: no launch rule there).
+    pub launch_speeds: Vec<(u32, Option<f64>)>,
+}
+
+/// f_ICE as the optimizer reads it: the launch rule on for maps capsimo made,
+/// as the study says for maps from elsewhere.
+pub fn ice_map<'a>(study: &Study, q: &'a QuasiStaticMap) -> capsimo::Result<IceMap<'a>> {
+    let made_here = q.meta.provenance.source == "simplify";
+    IceMap::with_launch(q, made_here || study.optimize.launch_clutch_slip)
+}
+
+/// f_EM with the configuration's no-traction drain, when it has one.
+pub fn em_map(maps: &MapSet) -> capsimo::Result<EmMap<'_>> {
+    EmMap::with_drain(maps.require(names::F_EM)?, maps.get(names::F_AUX))
+}
+
 /// Evaluates every configuration on the quasi-static level (and replays hybrids when a replayer is given).
 pub fn evaluate_all(
     study: &Study,
@@ -139,7 +167,12 @@ pub fn evaluate_all(
     let mut out = Vec::new();
     for p in prepared {
         let ice_q = p.maps.require(names::F_ICE)?;
-        let ice = IceMap::new(ice_q)?;
+        let ice = ice_map(study, ice_q)?;
+        let launch_speeds = ice_q.map.axes()[0]
+            .values()
+            .iter()
+            .map(|&g| (g as u32, ice.launch_speed_mps(g as u32)))
+            .collect();
         let ctx = || format!("configuration '{}'", p.name);
         let ev = match p.powertrain {
             Powertrain::Conventional => {
@@ -152,13 +185,15 @@ pub fn evaluate_all(
                     clamped_stages: clamped,
                     replay: None,
                     predicted_at_replay_soc: None,
+                    drain_unknown_stages: 0,
+                    launch_speeds,
                 }
             }
             Powertrain::Parallel => {
-                let em_q = p.maps.require(names::F_EM)?;
-                let em = EmMap::new(em_q)?;
+                let em = em_map(&p.maps)?;
                 eprintln!("{}: optimising the power split by dynamic programming ...", p.name);
-                let h = evaluate_hybrid(&p.trace, &ice, &em, &setup, dt, true).with_context(ctx)?;
+                let h = evaluate_hybrid(&p.trace, &ice, &em, &setup, dt, true, study.optimize.battery_energy_kwh)
+                    .with_context(ctx)?;
                 let replayed = match replay {
                     Some(f) => {
                         eprintln!("{}: replaying the optimal split in the dynamic model ...", p.name);
@@ -177,34 +212,35 @@ pub fn evaluate_all(
                     }
                     None => None,
                 };
-                // The optimum forced to end where the replay ended: solved
-                // directly inside the soc window, else extrapolated linearly
-                // with the fuel value of soc between soc_f and the window edge.
-                let predicted_at_replay_soc = match replayed.as_ref().and_then(|r| r.soc.as_ref()?.last().copied()) {
-                    Some(end) => {
-                        let solve = |soc_f: f64| {
+                // The optimum forced to end where the replay ended, when that lies in the window.
+                let predicted_at_replay_soc = replayed
+                    .as_ref()
+                    .and_then(|r| r.soc.as_ref()?.last().copied())
+                    .map(|end| {
+                        if (setup.soc_min..=setup.soc_max).contains(&end) {
                             let s = DpSetup {
-                                final_soc: capsimo::optimize::FinalSoc::Exact { soc_f },
+                                final_soc: capsimo::optimize::FinalSoc::Exact { soc_f: end },
                                 ..setup
                             };
                             capsimo::optimize::optimize_parallel(&h.stages, &ice, &em, &s)
-                                .ok()
                                 .map(|o| o.run.l_per_100km())
-                        };
-                        if (setup.soc_min..=setup.soc_max).contains(&end) {
-                            solve(end)
+                                .map_err(|e| format!("the optimum ending at the replay's final soc {end:.4} could not be solved: {e}"))
                         } else {
-                            let edge = if end < setup.soc_min {
-                                setup.soc_min
-                            } else {
-                                setup.soc_max
-                            };
-                            let target = h.optimum.run.soc_final();
-                            let at_target = h.optimum.run.l_per_100km();
-                            solve(edge).map(|at_edge| at_edge + (at_edge - at_target) / (edge - target) * (end - edge))
+                            Err(format!(
+                                "the replay ended at soc {end:.4}, outside the study's window [{}, {}], where no optimum of the study may end; compare the charge-corrected figures instead",
+                                setup.soc_min, setup.soc_max
+                            ))
                         }
-                    }
-                    None => None,
+                    });
+                let drain_unknown_stages = if em.has_drain() {
+                    0
+                } else {
+                    h.stages
+                        .iter()
+                        .zip(&h.optimum.run.soc)
+                        .zip(&h.optimum.run.split)
+                        .filter(|((s, &soc), sp)| sp.f_em_n == 0.0 && drain_unknown(&em, s, soc))
+                        .count()
                 };
                 Evaluated {
                     predicted_at_replay_soc,
@@ -214,6 +250,8 @@ pub fn evaluate_all(
                     clamped_stages: 0,
                     replay: replayed,
                     prepared: p,
+                    drain_unknown_stages,
+                    launch_speeds,
                 }
             }
             other => bail!(
@@ -250,8 +288,8 @@ fn fmt_opt(x: Option<f64>, digits: usize) -> String {
 /// Runs the convergence sweep on the first hybrid; prints and returns the JSON rows.
 fn convergence_sweep(study: &Study, ev: &Evaluated) -> anyhow::Result<serde_json::Value> {
     let setup = DpSetup::from_settings(&study.optimize);
-    let ice = IceMap::new(ev.prepared.maps.require(names::F_ICE)?)?;
-    let em = EmMap::new(ev.prepared.maps.require(names::F_EM)?)?;
+    let ice = ice_map(study, ev.prepared.maps.require(names::F_ICE)?)?;
+    let em = em_map(&ev.prepared.maps)?;
     let grids = sweep_grids(setup.soc_points, setup.control_points);
     eprintln!("{}: convergence sweep over {} grids ...", ev.prepared.name, grids.len());
     let pts = convergence(&ev.stages, &ice, &em, &setup, &grids)?;
@@ -302,6 +340,7 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
     let improvement = |l: f64| (base_l > 0.0).then(|| 100.0 * (base_l - l) / base_l);
 
     let mut configs = Vec::new();
+    let mut all_figures: Vec<(String, Vec<capsimo_report::FuelFigure>)> = Vec::new();
     for e in evs {
         let distance_m = e.run.distance_m;
         let own_l = e
@@ -319,6 +358,17 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
             // The conventional car has no split: its dynamic run is the real thing.
             (None, false) => (own_l, e.prepared.trace.fuel_kg(), None),
             (None, true) => (None, None, None),
+        };
+        let figs = hybrid_report::figures_of(study, e);
+        let corrected_of = |what: &str| {
+            figs.iter()
+                .find(|f| f.what == what)
+                .and_then(|f| f.charge_corrected_l_per_100km)
+        };
+        let cc = if e.hybrid.is_some() {
+            corrected_of("optimum")
+        } else {
+            None
         };
         let is_base = e.prepared.name == base_name;
         configs.push(ConfigurationResult {
@@ -338,7 +388,11 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
             } else {
                 improvement(e.run.l_per_100km())
             },
+            fuel_l_per_100km_charge_corrected: cc,
+            improvement_charge_corrected_percent: if is_base { None } else { cc.and_then(improvement) },
+            figures: figs.clone(),
         });
+        all_figures.push((e.prepared.name.clone(), figs));
     }
     let first_hybrid = evs.iter().find(|e| e.hybrid.is_some());
     let dp = first_hybrid.and_then(|e| e.hybrid.as_ref()).map(|h| DpStats {
@@ -357,9 +411,9 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
     let mut notes = vec![
         "Quasi-static fuel: the hybrid's engine is off and burns nothing when it delivers no force (F_ICE = 0: braking, coasting, standstill), as in the paper; the conventional car cannot stop its engine, so its replay burns its own f_ICE value at every (gear, v_w, F_w) including F_w <= 0 (fuel cut-off or idling, as the map says) and the map's idle flow (F_w = 0 at v_w = 0) at standstill and in neutral, so the improvement includes what stop-start saves.".to_string(),
         "Conventional car: its own f_ICE replayed on its own dynamic trace (true v_w, F_w, gear); fuel_l_per_100km_replayed is its dynamic run itself, which idles at standstill.".to_string(),
-        "Parallel HEV: fuel_l_per_100km_replayed is the dynamic model driven over the cycle with the optimal split commanded (split_command_enable, split_em_force, ice_enable); it tracks the optimal soc with a bounded EM-force correction but still ends elsewhere (dynamic engine starts, machine and battery losses), so compare it with the optimum forced to the replay's final soc (extra.replay.predicted_fuel_l_per_100km_at_replay_soc; linear in soc beyond the window).".to_string(),
+        "Parallel HEV: fuel_l_per_100km_replayed is the dynamic model driven over the cycle with the optimal split commanded (split_command_enable, split_em_force, ice_enable); it tracks the optimal soc with a bounded EM-force correction but still ends elsewhere (dynamic engine starts, machine and battery losses): every figure therefore carries its final soc and a charge-corrected value (net battery energy zero; see the charge correction), which is what compares.".to_string(),
+        "d soc/dt where the machine gives no force: f_EM at zero force where it has a value, else the no-traction drain f_aux (auxiliaries and the idle machine, measured through the model with the engine holding the speed).".to_string(),
     ];
-    let mut comparisons = Vec::new();
     for e in evs {
         if let Some(h) = &e.hybrid {
             let mut obj = serde_json::Map::new();
@@ -373,33 +427,29 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
                         "other_soc_final": o.run.soc_final(), "other_wall_s": o.wall_s,
                     }),
                 );
-                comparisons.push(vec![
-                    e.prepared.name.clone(),
-                    format!("{} vs {name}", study_final(study)),
-                    format!("{:.3} / {:.3}", e.run.l_per_100km(), o.run.l_per_100km()),
-                    format!("{:.4} / {:.4}", e.run.soc_final(), o.run.soc_final()),
-                ]);
             }
             if let Some(rb) = &h.rule_based {
                 obj.insert(
                     "rule_based".into(),
                     serde_json::json!({
-                        "rule_fuel_l_per_100km": rb.run.l_per_100km(), "rule_soc_final": rb.run.soc_final(),
-                        "dp_same_final_soc_fuel_l_per_100km": rb.dp_l_per_100km,
+                        "quasi_static_fuel_l_per_100km": rb.run.l_per_100km(),
+                        "quasi_static_soc_final": rb.run.soc_final(),
+                        "dynamic_fuel_l_per_100km": rb.dynamic_l_per_100km(),
+                        "dynamic_soc_final": rb.dynamic_soc_final,
+                        "electric_stages": rb.electric_stages,
                         "soc_window": [rb.soc_window.0, rb.soc_window.1],
-                        "dp_no_worse": rb.dp_fuel_kg <= rb.run.fuel_kg * (1.0 + 1e-9),
+                        "classes": rb.classes,
                     }),
                 );
-                comparisons.push(vec![
-                    e.prepared.name.clone(),
-                    "own rule-based controller vs DP, same final soc".into(),
-                    format!("{:.3} / {:.3}", rb.run.l_per_100km(), rb.dp_l_per_100km),
-                    format!("{:.4}", rb.run.soc_final()),
-                ]);
             }
+            obj.insert("charge_correction".into(), serde_json::to_value(&h.charge)?);
+            obj.insert("dp_dj_dsoc0_kg".into(), serde_json::json!(h.optimum.dj_dsoc0_kg));
+            if let Some(b) = &h.brute_force {
+                obj.insert("dp_vs_brute_force".into(), serde_json::to_value(b)?);
+            }
+            obj.insert("assumption_variants".into(), serde_json::to_value(&h.variants)?);
+            obj.insert("engine_use".into(), serde_json::to_value(h.engine_use)?);
             extra.insert(e.prepared.name.clone(), serde_json::Value::Object(obj));
-        }
-        if let Some(h) = &e.hybrid {
             for n in &h.notes {
                 notes.push(format!("{}: {n}", e.prepared.name));
             }
@@ -410,13 +460,32 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
                 e.prepared.name, e.clamped_stages
             ));
         }
+        if e.drain_unknown_stages > 0 {
+            notes.push(format!(
+                "{}: {} stages of the optimum have the machine at zero force where neither f_EM nor a drain map (maps.f_aux) has a value: d soc/dt is taken as 0 there (no accessory drain known).",
+                e.prepared.name, e.drain_unknown_stages
+            ));
+        }
+        let launching: Vec<String> = e
+            .launch_speeds
+            .iter()
+            .filter_map(|(g, v)| v.filter(|v| *v > 0.0).map(|v| format!("gear {g} below {v} m/s")))
+            .collect();
+        if !launching.is_empty() {
+            notes.push(format!(
+                "{}: launch rule in use (f_ICE has no speed line below): {} run as on the lowest line, the clutch slipping at idle.",
+                e.prepared.name,
+                launching.join(", ")
+            ));
+        }
     }
     let mut fits = Vec::new();
     for e in evs {
         for v in &e.prepared.validations {
             fits.push(
                 serde_json::json!({"configuration": e.prepared.name, "map": v.map.name(),
-                "output": v.output, "fit_percent": v.fit_percent.is_finite().then_some(v.fit_percent),
+                "output": v.output, "soc_hold": v.soc_hold,
+                "fit_percent": v.fit_percent.is_finite().then_some(v.fit_percent),
                 "coverage": v.coverage}),
             );
         }
@@ -432,20 +501,39 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
     }
     if let Some(e) = first_hybrid {
         if let Some(r) = &e.replay {
+            let (pred, why) = match &e.predicted_at_replay_soc {
+                Some(Ok(l)) => (Some(*l), None),
+                Some(Err(w)) => (None, Some(w.clone())),
+                None => (None, None),
+            };
             extra.insert(
                 "replay".into(),
                 serde_json::json!({ "configuration": e.prepared.name,
                     "soc_final": r.soc.as_ref().and_then(|s| s.last().copied()),
-                    "predicted_fuel_l_per_100km_at_replay_soc": e.predicted_at_replay_soc,
+                    "predicted_fuel_l_per_100km_at_replay_soc": pred,
+                    "predicted_fuel_l_per_100km_at_replay_soc_missing_because": why,
                     "distance_km": r.distance_m() / 1000.0,
                     "max_speed_error_mps": r.v_ref_mps.iter().zip(&r.v_w_mps).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max) }),
             );
         }
     }
-    let hybrid_improvement = evs
-        .iter()
-        .find(|e| e.hybrid.is_some() && e.prepared.name != base_name)
-        .and_then(|e| improvement(e.run.l_per_100km()));
+    let hybrid_of = evs.iter().find(|e| e.hybrid.is_some() && e.prepared.name != base_name);
+    let hybrid_improvement = hybrid_of.and_then(|e| improvement(e.run.l_per_100km()));
+    let peak_kw = match hybrid_of {
+        Some(e) => {
+            let em = em_map(&e.prepared.maps)?;
+            let mut gears: Vec<u32> = e.stages.iter().map(|s| s.gear).filter(|&g| g > 0).collect();
+            gears.sort_unstable();
+            gears.dedup();
+            let v_max = e.stages.iter().map(|s| s.v_mps).fold(1.0, f64::max);
+            capsimo::optimize::variants::machine_peak_power_w(&em, &gears, v_max, study.optimize.soc_initial) / 1000.0
+        }
+        None => f64::NAN,
+    };
+    let against = hybrid_of.and_then(|h| hybrid_report::against_the_paper(study, base, h, peak_kw));
+    if let Some(a) = &against {
+        extra.insert("against_the_paper".into(), serde_json::json!(a));
+    }
     let results = Results {
         study: study.study.name.clone(),
         cycle: study.study.cycle.clone(),
@@ -503,7 +591,7 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
         figs.push(figures::forces(&id, &title, &e.stages, &e.run));
     }
     let map_owner = first_hybrid.unwrap_or(base);
-    let bg = IceMap::new(map_owner.prepared.maps.require(names::F_ICE)?)?;
+    let bg = ice_map(study, map_owner.prepared.maps.require(names::F_ICE)?)?;
     let all_runs: Vec<(&str, &[Stage], &Run)> = evs
         .iter()
         .map(|e| (e.prepared.name.as_str(), e.stages.as_slice(), &e.run))
@@ -529,7 +617,7 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
     }
     let ice_maps: Vec<IceMap> = evs
         .iter()
-        .map(|e| e.prepared.maps.require(names::F_ICE).and_then(IceMap::new))
+        .map(|e| e.prepared.maps.require(names::F_ICE).and_then(|q| ice_map(study, q)))
         .collect::<capsimo::Result<_>>()?;
     let hist_runs: Vec<(&str, &dyn capsimo::quasistatic::FuelMap, &[Stage], &Run)> = evs
         .iter()
@@ -589,7 +677,9 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
         "fuel [l/100 km]".into(),
         "fuel [g]".into(),
         "final soc".into(),
+        "charge-corrected [l/100 km]".into(),
         "improvement [%]".into(),
+        "improvement, charge-corrected [%]".into(),
         "replayed in the dynamic model [l/100 km]".into(),
         "own controller (dynamic) [l/100 km]".into(),
         "distance [km]".into(),
@@ -603,7 +693,9 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
                 format!("{:.3}", c.fuel_l_per_100km),
                 format!("{:.1}", c.fuel_kg * 1000.0),
                 fmt_opt(c.soc_final, 4),
+                fmt_opt(c.fuel_l_per_100km_charge_corrected, 3),
                 fmt_opt(c.improvement_percent, 1),
+                fmt_opt(c.improvement_charge_corrected_percent, 1),
                 fmt_opt(c.fuel_l_per_100km_replayed, 3),
                 fmt_opt(c.fuel_l_per_100km_own_controller, 3),
                 format!("{:.3}", c.distance_km),
@@ -614,22 +706,26 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
         "Study '{}' on cycle '{}', baseline '{}'.",
         study.study.name, study.study.cycle, base_name
     )];
-    if let Some(i) = hybrid_improvement {
+    if let (Some(i), Some(e)) = (hybrid_improvement, hybrid_of) {
+        let c = results.configurations.iter().find(|c| c.name == e.prepared.name);
+        let corrected = c.and_then(|c| {
+            c.fuel_l_per_100km_charge_corrected
+                .zip(c.improvement_charge_corrected_percent)
+        });
         summary.push(format!(
-            "The optimal power split of the hybrid saves {i:.1} % fuel against the baseline on the quasi-static model (paper Example 1: about 18 %, 6.1 l/100 km)."
+            "The optimal power split of {} saves {i:.1} % fuel against the baseline on the quasi-static model ({:.3} against {base_l:.3} l/100 km, final soc {:.4} from {:.4}{}).",
+            e.prepared.name,
+            e.run.l_per_100km(),
+            e.run.soc_final(),
+            study.optimize.soc_initial,
+            match corrected {
+                Some((l, ic)) => format!("; charge-corrected {l:.3} l/100 km, {ic:.1} %"),
+                None => "; not charge-corrected, see the figures' notes".to_string(),
+            }
         ));
     }
-    for e in evs {
-        if let Some(r) = &e.replay {
-            let soc_f = r.soc.as_ref().and_then(|s| s.last().copied());
-            summary.push(format!(
-                "{}: the optimal split commanded into the dynamic model burns {:.3} l/100 km and ends at soc {}; the quasi-static optimum forced to end at that soc predicts {} l/100 km.",
-                e.prepared.name,
-                l_per_100km(r.fuel_kg(), r.distance_m()),
-                fmt_opt(soc_f, 4),
-                fmt_opt(e.predicted_at_replay_soc, 3)
-            ));
-        }
+    if let Some(a) = &against {
+        summary.push(a.clone());
     }
     for e in evs {
         summary.push(format!(
@@ -642,6 +738,19 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
         paragraphs: summary,
         table: Some(TextTable { header, rows }),
     });
+    sections.push(Section {
+        title: "Every fuel figure, with its final soc".into(),
+        paragraphs: vec![
+            "A hybrid's fuel is meaningless without its final soc: each figure is given with it, with the fuel corrected to net battery energy zero, the soc range on the way, and why a value is missing.".into(),
+        ],
+        table: Some(hybrid_report::figures_table(&all_figures)),
+    });
+    for e in evs {
+        if let Some(h) = &e.hybrid {
+            sections.push(hybrid_report::charge_section(study, &e.prepared.name, h));
+            sections.push(hybrid_report::checks_section(&e.prepared.name, h));
+        }
+    }
     if let Some(d) = &results.dp {
         sections.push(Section {
             title: "Dynamic programming".into(),
@@ -650,23 +759,6 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
                 d.soc_points, d.control_points, d.stages, d.dt_s, d.final_state, d.wall_s, d.evaluations_per_s
             )],
             table: None,
-        });
-    }
-    if !comparisons.is_empty() {
-        sections.push(Section {
-            title: "Checks of the optimum".into(),
-            paragraphs: vec![
-                "Penalty vs exact: the same problem with the final soc as the penalty c·(soc(t_f) − soc_f)² of eq. 20 and as an exact constraint (boundary lines). Rule-based: the model's own controller's split, recovered from its recorded soc through f_EM and replayed on the same quasi-static model; the DP must end at the same final soc within a soc window that includes the rule's own excursion.".into(),
-            ],
-            table: Some(TextTable {
-                header: vec![
-                    "configuration".into(),
-                    "comparison".into(),
-                    "fuel [l/100 km]".into(),
-                    "final soc".into(),
-                ],
-                rows: comparisons,
-            }),
         });
     }
     if let Some(c) = &conv_rows {
@@ -708,6 +800,7 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
                 e.prepared.name.clone(),
                 v.map.name().to_string(),
                 v.output.clone(),
+                v.soc_hold.map_or("–".to_string(), |s| format!("{s:.3}")),
                 format!("{:.1}", v.fit_percent),
                 format!("{:.1}", 100.0 * v.coverage),
             ]);
@@ -717,14 +810,15 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
         sections.push(Section {
             title: "Validation of the quasi-static model (eq. 18)".into(),
             paragraphs: vec![format!(
-                "fit_lim = {} %. The figures below compare the dynamic and quasi-static outputs over the cycle (paper Figure 7).",
-                study.simplify.fit_lim_percent
+                "fit_lim = {} %, coverage_lim = {} %: a map is refined while either is missed. The fit is eq. 18 over the whole cycle, a sample the map cannot replay counted as the dynamic signal's mean (so a map that replays nothing scores 0 %); f_EM is validated with soc held at the lowest, middle and highest soc of the window. The figures below compare the dynamic and quasi-static outputs over the cycle (paper Figure 7).",
+                study.simplify.fit_lim_percent, study.simplify.coverage_lim_percent
             )],
             table: Some(TextTable {
                 header: vec![
                     "configuration".into(),
                     "map".into(),
                     "output".into(),
+                    "soc held".into(),
                     "fit [%]".into(),
                     "coverage [%]".into(),
                 ],
@@ -749,22 +843,35 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
     std::fs::write(out.join("study.effective.toml"), study.effective_toml()?)
         .with_context(|| format!("writing {}", out.join("study.effective.toml").display()))?;
 
-    // Summary on stdout.
+    // Summary on stdout: every figure with its final soc and charge-corrected value.
     println!(
-        "\n{:<16} {:>14} {:>10} {:>10} {:>16} {:>14}",
-        "configuration", "l/100 km", "final soc", "impr. %", "replayed l/100km", "own ctrl l/100km"
+        "\n{:<14} {:<52} {:>9} {:>9} {:>11} {:>11} {:>8}",
+        "configuration", "figure", "l/100 km", "final soc", "corrected", "kWh/100 km", "impr. %"
     );
     for c in &results.configurations {
-        println!(
-            "{:<16} {:>14.3} {:>10} {:>10} {:>16} {:>14}",
-            c.name,
-            c.fuel_l_per_100km,
-            fmt_opt(c.soc_final, 4),
-            fmt_opt(c.improvement_percent, 1),
-            fmt_opt(c.fuel_l_per_100km_replayed, 3),
-            fmt_opt(c.fuel_l_per_100km_own_controller, 3)
-        );
+        for (i, f) in c.figures.iter().enumerate() {
+            println!(
+                "{:<14} {:<52} {:>9.3} {:>9} {:>11} {:>11} {:>8}{}",
+                if i == 0 { c.name.as_str() } else { "" },
+                f.what.chars().take(52).collect::<String>(),
+                f.fuel_l_per_100km,
+                fmt_opt(f.soc_final, 4),
+                fmt_opt(f.charge_corrected_l_per_100km, 3),
+                fmt_opt(f.electricity_kwh_per_100km, 2),
+                if i == 0 {
+                    fmt_opt(c.improvement_percent, 1)
+                } else {
+                    String::new()
+                },
+                if f.leaves_soc_window == Some(true) {
+                    "  (soc leaves the window)"
+                } else {
+                    ""
+                }
+            );
+        }
     }
+    println!("(corrected: fuel at net battery energy zero, see report.html; kWh/100 km: a charge-depleting study's electricity)");
     if let Some(d) = &results.dp {
         println!(
             "DP: {} soc × {} controls × {} stages, {:.2} s, {:.3e} evaluations/s",

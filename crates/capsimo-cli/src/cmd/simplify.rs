@@ -306,14 +306,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             write_csv(&q.map, &dir.join(format!("{kind}.csv")))?;
         }
         for v in &outcome.validations {
-            let path = dir.join(format!("validation_{}.csv", v.map.name()));
+            let path = dir.join(format!("validation_{}.csv", v.label()));
             std::fs::write(&path, v.trace.to_csv_string()).with_context(|| format!("writing {}", path.display()))?;
             // the paper's Figure 7, for reports
             let fig = capsimo_report::figures::validation_of(&c.name, v);
-            let svg = dir.join(format!("validation_{}.svg", v.map.name()));
+            let svg = dir.join(format!("validation_{}.svg", v.label()));
             std::fs::write(&svg, capsimo_report::svg::to_svg(&fig))
                 .with_context(|| format!("writing {}", svg.display()))?;
-            let png = dir.join(format!("validation_{}.png", v.map.name()));
+            let png = dir.join(format!("validation_{}.png", v.label()));
             std::fs::write(&png, capsimo_report::png::to_png(&fig))
                 .with_context(|| format!("writing {}", png.display()))?;
         }

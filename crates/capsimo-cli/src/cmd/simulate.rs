@@ -304,6 +304,21 @@ pub fn run(args: Args) -> Result<()> {
         s.insert("soc_initial".into(), serde_json::Value::Null);
         s.insert("soc_final".into(), serde_json::Value::Null);
     }
+    // A hybrid's fuel is meaningless without its soc: say where it ended and what the
+    // charge-corrected figure is, beside the fuel.
+    let soc_note = match (
+        &run.soc,
+        s.get("fuel_soc_corrected_l_per_100km").and_then(|v| v.as_f64()),
+    ) {
+        (Some(soc), corr) if !soc.is_empty() => format!(
+            " (soc {:.3} → {:.3}, lowest {:.3}{})",
+            soc[0],
+            soc[soc.len() - 1],
+            soc.iter().copied().fold(f64::INFINITY, f64::min),
+            corr.map_or(String::new(), |c| format!("; soc-corrected {c:.2} l/100 km"))
+        ),
+        _ => String::new(),
+    };
     let path = args.out.join("summary.json");
     std::fs::write(
         &path,
@@ -315,7 +330,7 @@ pub fn run(args: Args) -> Result<()> {
         std::fs::write(&path, toml::to_string(p)?).with_context(|| format!("writing {}", path.display()))?;
     }
     println!(
-        "{} on {}: {:.2} l/100 km over {:.2} km, speed error RMS {:.2} km/h (power-limited {:.1} s), energy balance {}, {:.0}× real time → {}",
+        "{} on {}: {:.2} l/100 km{soc_note} over {:.2} km, speed error RMS {:.2} km/h (power-limited {:.1} s), energy balance {}, {:.0}× real time → {}",
         args.model,
         cycle.name,
         per100(fuel_kg),

@@ -18,6 +18,11 @@ pub mod names {
     pub const F_ICE: &str = "f_ice";
     /// f_EM of the parallel powertrain: (gear, v_w, f_w, soc) → dsoc_dt (eq. 6).
     pub const F_EM: &str = "f_em";
+    /// The no-traction drain of a hybrid: (gear, v_w, soc) → dsoc_dt, d soc/dt with
+    /// the machine idle and F_w = 0 (auxiliaries, the idle machine's losses),
+    /// measured with the engine holding the speed; used wherever the machine
+    /// gives no force and f_EM has no value.
+    pub const F_AUX: &str = "f_aux";
     /// f_EM1 of the combined powertrain: (omega_s, tau_s, soc) → dsoc_dt (eq. 24).
     pub const F_EM1: &str = "f_em1";
     /// f_EM2 of the combined powertrain: (v_w, f_w, soc) → dsoc_dt (eq. 24).
@@ -144,18 +149,26 @@ impl QuasiStaticMap {
         if let Some(l) = &self.limits {
             let axes = self.map.axes();
             let n = l.leading().ndim();
+            let trailing_ok = match l.trailing() {
+                Some(t) => n < axes.len() && t.axes() == &axes[n + 1..],
+                None => true,
+            };
             let ok = n < axes.len()
                 && l.leading().axes() == &axes[..n]
                 && axes[n].name() == l.load_name()
-                && axes[n].unit() == l.load_unit();
+                && axes[n].unit() == l.load_unit()
+                && trailing_ok;
             if !ok {
                 return Err(Error::config(
                     "map",
                     format!("{}.limits", self.meta.kind),
                     format!(
-                        "limits over {:?} of '{}' do not match the leading axes of the map ({:?})",
+                        "limits over {:?} of '{}' (then {:?}) do not match the axes of the map ({:?})",
                         l.leading().axes().iter().map(|a| a.name()).collect::<Vec<_>>(),
                         l.load_name(),
+                        l.trailing()
+                            .map(|t| t.axes().iter().map(|a| a.name()).collect::<Vec<_>>())
+                            .unwrap_or_default(),
                         axes.iter().map(|a| a.name()).collect::<Vec<_>>()
                     ),
                 ));

@@ -4,7 +4,10 @@
 //! final soc), plus the rule-based reference, grid-convergence sweeps and the
 //! conventional car's replay, all on the same stages.
 
+pub mod charge;
+pub mod checks;
 mod replay;
+pub mod variants;
 
 pub use replay::{replay_split, trace_from_run, SplitPlan, REPLAY_SOC_GAIN_N};
 
@@ -30,6 +33,11 @@ pub struct Optimum {
     pub f_em_n: Vec<f64>,
     /// Cost the DP predicted from soc_0 [kg, penalty included].
     pub predicted_cost_kg: f64,
+    /// The DP's own marginal value of charge at the start, ∂J*/∂soc at (t_0,
+    /// soc_0) [kg per unit soc] (central difference of the cost-to-go over one
+    /// grid step; one-sided at a window edge); None where J* is not finite beside soc_0.
+    #[serde(default)]
+    pub dj_dsoc0_kg: Option<f64>,
     /// Grid sizes used: |X|, max |U| per stage, |T|.
     pub soc_points: usize,
     pub control_points: usize,
@@ -180,6 +188,10 @@ pub struct DpSetup {
     pub soc_points: usize,
     pub control_points: usize,
     pub final_soc: FinalSoc,
+    /// Whether the engine may be off while the wheels need traction (pure
+    /// electric driving; the paper's criterion: true). False poses the mild
+    /// hybrid: stop-start and regeneration, but the engine runs whenever F_w > 0.
+    pub electric_driving: bool,
 }
 
 impl DpSetup {
@@ -192,6 +204,7 @@ impl DpSetup {
             soc_points: o.soc_points,
             control_points: o.control_points,
             final_soc: FinalSoc::from_settings(o),
+            electric_driving: true,
         }
     }
 }
@@ -285,13 +298,14 @@ pub fn optimize_parallel(stages: &[Stage], fuel: &dyn FuelMap, em: &dyn SocMap, 
             ),
         ));
     }
-    let p = ParallelProblem::new(
+    let p = ParallelProblem::with_rules(
         stages.to_vec(),
         fuel,
         em,
         setup.control_points,
         setup.soc_min,
         setup.soc_max,
+        setup.electric_driving,
     )?;
     let grid = RegularGrid::new(setup.soc_min, setup.soc_max, setup.soc_points)
         .map_err(|e| Error::config("study", "optimize.soc_points", e.to_string()))?;
@@ -301,6 +315,23 @@ pub fn optimize_parallel(stages: &[Stage], fuel: &dyn FuelMap, em: &dyn SocMap, 
     let traj = sol
         .forward(&kernel, setup.soc_initial)
         .map_err(|e| dp_error(e, stages, setup, true))?;
+    let dj_dsoc0_kg = {
+        let h = grid.step();
+        let x0 = setup.soc_initial;
+        let j = |x: f64| {
+            if (grid.min()..=grid.max()).contains(&x) {
+                Some(sol.value(0, x)).filter(|v| v.is_finite())
+            } else {
+                None
+            }
+        };
+        match (j(x0 - h), j(x0), j(x0 + h)) {
+            (Some(a), _, Some(b)) => Some((b - a) / (2.0 * h)),
+            (None, Some(c), Some(b)) => Some((b - c) / h),
+            (Some(a), Some(c), None) => Some((c - a) / h),
+            _ => None,
+        }
+    };
     let mut f_em_n: Vec<f64> = traj
         .u
         .iter()
@@ -316,6 +347,7 @@ pub fn optimize_parallel(stages: &[Stage], fuel: &dyn FuelMap, em: &dyn SocMap, 
         run,
         f_em_n,
         predicted_cost_kg: traj.total_cost,
+        dj_dsoc0_kg,
         soc_points: grid.len(),
         control_points: setup.control_points,
         stages: p.len(),
@@ -346,7 +378,7 @@ pub fn land_exactly(p: &ParallelProblem<'_>, soc0: f64, soc_f: f64, f_em_n: &mut
     let want_more = start > soc_f;
     let fuel_ok = |k: usize, f: f64| {
         let s = &p.stages[k];
-        let sp = crate::quasistatic::split_for_em(s, f);
+        let sp = crate::quasistatic::split_for_em(s, f, crate::quasistatic::engine_off_tol_n(p.fuel_map()));
         crate::quasistatic::fuel_flow_kg_s(p.fuel_map(), s, sp.f_ice_n).is_finite()
     };
     let mut trial = f_em_n.to_vec();
@@ -411,10 +443,18 @@ pub fn land_exactly(p: &ParallelProblem<'_>, soc0: f64, soc_f: f64, f_em_n: &mut
 /// model (closed loop), so that model mismatch does not make the replay drift
 /// away from the recorded trajectory and out of the maps.
 pub fn recover_em_policy(p: &ParallelProblem<'_>, soc_at: &[f64]) -> Result<Vec<f64>> {
-    if soc_at.len() != p.len() + 1 {
+    recover_em_policy_fixed(p, soc_at, &vec![None; p.len()])
+}
+
+/// As [`recover_em_policy`], with the EM force of some stages given
+/// (`fixed[k] = Some(F_EM)`, e.g. F_w where the dynamic engine was off): those
+/// are taken as they are, the others recovered from soc.
+pub fn recover_em_policy_fixed(p: &ParallelProblem<'_>, soc_at: &[f64], fixed: &[Option<f64>]) -> Result<Vec<f64>> {
+    if soc_at.len() != p.len() + 1 || fixed.len() != p.len() {
         return Err(Error::Other(format!(
-            "recorded soc has {} values for {} stages (+1 needed)",
+            "recorded soc has {} values and {} fixed forces for {} stages (+1 soc needed)",
             soc_at.len(),
+            fixed.len(),
             p.len()
         )));
     }
@@ -428,6 +468,19 @@ pub fn recover_em_policy(p: &ParallelProblem<'_>, soc_at: &[f64]) -> Result<Vec<
         let soc = sim;
         let want = (soc_at[k + 1] - soc) / s.dt_s;
         let rate = |f: f64| soc_rate_per_s(em, &s, f, soc);
+        let advance = |f: f64| {
+            let r = rate(f);
+            if r.is_finite() {
+                soc + r * s.dt_s
+            } else {
+                soc
+            }
+        };
+        if let Some(f) = fixed[k] {
+            out.push(f);
+            sim = advance(f);
+            continue;
+        }
         // Extremes that are outside the map (NaN) are pulled in until finite.
         let finite_end = |mut a: f64, b: f64| {
             for _ in 0..60 {
@@ -439,14 +492,6 @@ pub fn recover_em_policy(p: &ParallelProblem<'_>, soc_at: &[f64]) -> Result<Vec<
             None
         };
         let mid = 0.5 * (lo + hi);
-        let advance = |f: f64| {
-            let r = rate(f);
-            if r.is_finite() {
-                soc + r * s.dt_s
-            } else {
-                soc
-            }
-        };
         let (Some(a), Some(b)) = (finite_end(lo, mid), finite_end(hi, mid)) else {
             out.push(0.0);
             sim = advance(0.0);
@@ -522,21 +567,6 @@ pub fn convergence(
         .collect()
 }
 
-/// The rule-based reference on the same quasi-static model: the model's own
-/// controller's split, recovered from its recorded soc, replayed from soc_0;
-/// and the DP optimum that must end at the same final soc, inside a soc window
-/// widened to what the rule itself used, so that both have the same freedom
-/// (f_EM held constant in soc beyond the study's window, for both).
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
-pub struct RuleBasedComparison {
-    /// The rule-based split replayed on the quasi-static model.
-    pub run: Run,
-    /// The DP optimum with soc(t_f) = the rule's final soc.
-    pub dp_fuel_kg: f64,
-    pub dp_l_per_100km: f64,
-    pub soc_window: (f64, f64),
-}
-
 /// Everything known about a hybrid configuration on the quasi-static level.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct HybridEvaluation {
@@ -545,13 +575,22 @@ pub struct HybridEvaluation {
     pub optimum: Optimum,
     /// The optimum with the other handling (penalty vs exact), for comparison.
     pub alternative: Option<(String, Optimum)>,
-    pub rule_based: Option<RuleBasedComparison>,
+    /// The model's own controller recomputed on the quasi-static model (when the trace carries soc and fuel).
+    pub rule_based: Option<checks::RuleBasedCheck>,
+    /// How fuel is corrected for net battery energy (J1711-style regression, or why not).
+    pub charge: charge::ChargeCorrection,
+    /// The DP against brute force on a slice of this very problem.
+    pub brute_force: Option<checks::BruteForceCheck>,
+    /// The optimum with one assumption changed at a time (why the headline is what it is).
+    pub variants: Vec<variants::Variant>,
+    /// Engine starts and electric share of the optimum.
+    pub engine_use: variants::EngineUse,
     /// Why a comparison could not be made (the optimum itself stands).
     pub notes: Vec<String>,
 }
 
 /// Linear interpolation of a trace signal at time `t`.
-fn at_time(t: &[f64], y: &[f64], x: f64) -> f64 {
+pub(crate) fn at_time(t: &[f64], y: &[f64], x: f64) -> f64 {
     let n = t.len();
     if x <= t[0] {
         return y[0];
@@ -570,8 +609,12 @@ pub fn evaluate_conventional(trace: &Trace, fuel: &dyn FuelMap, dt_s: f64) -> Re
     Ok((stages, run, clamped))
 }
 
-/// The hybrid on its own trace: the optimum (and, with `compare`, the other
-/// final-state handling and the rule-based reference when the trace carries soc).
+/// The hybrid on its own trace: the optimum and its charge correction (with
+/// `battery_energy_kwh`, the pack energy per unit soc, when known); with
+/// `compare` also the other final-state handling, the rule-based controller
+/// recomputed on the quasi-static model (when the trace carries soc and fuel),
+/// the DP against brute force on a slice, and the assumption variants. A
+/// comparison that cannot be made leaves a note saying why.
 pub fn evaluate_hybrid(
     trace: &Trace,
     fuel: &dyn FuelMap,
@@ -579,13 +622,23 @@ pub fn evaluate_hybrid(
     setup: &DpSetup,
     dt_s: f64,
     compare: bool,
+    battery_energy_kwh: Option<f64>,
 ) -> Result<HybridEvaluation> {
     let stages = stages_from_trace(trace, dt_s)?;
     let optimum = optimize_parallel(&stages, fuel, em, setup)?;
     let mut alternative = None;
     let mut rule_based = None;
+    let mut brute_force = None;
+    let mut variants = Vec::new();
     let mut notes = Vec::new();
+    let charge = charge::charge_correction(&stages, fuel, em, setup, &optimum, battery_energy_kwh);
+    let engine_use = variants::engine_use(&stages, &optimum.run);
     if compare {
+        match checks::brute_force_slice(&stages, fuel, em, &optimum, (setup.soc_min, setup.soc_max)) {
+            Ok(b) => brute_force = Some(b),
+            Err(e) => notes.push(format!("the DP could not be checked against brute force: {e}")),
+        }
+        variants = variants::assumption_variants(&stages, fuel, em, setup);
         let (name, other) = match setup.final_soc {
             FinalSoc::Exact { soc_f } => (
                 "penalty",
@@ -604,10 +657,12 @@ pub fn evaluate_hybrid(
             Ok(o) => alternative = Some((name.to_string(), o)),
             Err(e) => notes.push(format!("the {name} final-state variant could not be solved: {e}")),
         }
-        if let Some(soc) = &trace.soc {
-            match rule_based_comparison(&stages, fuel, em, setup, &trace.time_s, soc) {
+        if trace.soc.is_some() && trace.fuel_kg_s.is_some() {
+            match checks::rule_based_check(&stages, fuel, em, setup, trace) {
                 Ok(rb) => rule_based = Some(rb),
-                Err(e) => notes.push(format!("the rule-based comparison could not be made: {e}")),
+                Err(e) => notes.push(format!(
+                    "the rule-based controller could not be recomputed on the quasi-static model: {e}"
+                )),
             }
         }
     }
@@ -616,6 +671,10 @@ pub fn evaluate_hybrid(
         optimum,
         alternative,
         rule_based,
+        charge,
+        brute_force,
+        variants,
+        engine_use,
         notes,
     })
 }
@@ -662,41 +721,10 @@ impl SocMap for SocHeld<'_> {
     fn locate_soc(&self, soc: f64) -> Option<(usize, f64)> {
         crate::quasistatic::locate_in(self.levels.as_deref()?, soc.clamp(self.lo, self.hi))
     }
-}
-
-/// The rule-based reference of [`RuleBasedComparison`] from a recorded soc trace.
-fn rule_based_comparison(
-    stages: &[Stage],
-    fuel: &dyn FuelMap,
-    em: &dyn SocMap,
-    setup: &DpSetup,
-    time_s: &[f64],
-    soc: &[f64],
-) -> Result<RuleBasedComparison> {
-    let mut at: Vec<f64> = stages.iter().map(|s| at_time(time_s, soc, s.t_s)).collect();
-    let last = stages.last().map_or(0.0, |s| s.t_s + s.dt_s);
-    at.push(at_time(time_s, soc, last));
-    let lo = at.iter().copied().fold(setup.soc_min, f64::min);
-    let hi = at.iter().copied().fold(setup.soc_max, f64::max);
-    let held = SocHeld::new(em, setup.soc_min, setup.soc_max);
-    let em: &dyn SocMap = &held;
-    let p = ParallelProblem::new(stages.to_vec(), fuel, em, setup.control_points, lo, hi)?;
-    let policy = recover_em_policy(&p, &at)?;
-    let run = p.simulate(setup.soc_initial, &policy)?;
-    let soc_f = run.soc_final().clamp(lo, hi);
-    let s = DpSetup {
-        soc_min: lo,
-        soc_max: hi,
-        final_soc: FinalSoc::Exact { soc_f },
-        ..*setup
-    };
-    let o = optimize_parallel(stages, fuel, em, &s)?;
-    Ok(RuleBasedComparison {
-        run,
-        dp_fuel_kg: o.run.fuel_kg,
-        dp_l_per_100km: o.run.l_per_100km(),
-        soc_window: (lo, hi),
-    })
+    fn no_traction_drain_per_s(&self, gear: u32, v_mps: f64, soc: f64) -> Option<f64> {
+        self.inner
+            .no_traction_drain_per_s(gear, v_mps, soc.clamp(self.lo, self.hi))
+    }
 }
 
 /// Penalty coefficient used for the penalty-vs-exact comparison when the

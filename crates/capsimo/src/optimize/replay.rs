@@ -65,6 +65,14 @@ pub const REPLAY_SOC_GAIN_N: f64 = 20_000.0;
 /// The soc correction of the replay is at most this share of the planned engine force.
 pub const REPLAY_CORRECTION_SHARE: f64 = 0.3;
 
+/// The speed tolerance of the regulatory drive-cycle tests [m/s]: ±2 km/h (UN
+/// R83/R101 and WLTP, 40 CFR 86.115). A replay that falls further behind the
+/// cycle than this hands the split back to the model's own controller until it
+/// is within the tolerance again: a planned split the dynamic model cannot give
+/// (the engine at full load while the machine charges, in a shift transient the
+/// quasi-static model does not have) must not make the car miss the cycle.
+pub const CYCLE_SPEED_TOLERANCE_MPS: f64 = 2.0 / 3.6;
+
 /// Replays an optimum in the dynamic model over `cycle`: the model's driver
 /// follows the cycle as in [`crate::sim::run_cycle`], and the split follows the
 /// plan. Engine on in the plan and running in the model: the EM force is
@@ -75,7 +83,9 @@ pub const REPLAY_CORRECTION_SHARE: f64 = 0.3;
 /// driving: the engine held off and the model's own split lets the EM follow
 /// the driver (a fixed EM force would leave the driver's corrections to
 /// nobody). Braking and standstill: the planned (regenerating) EM force, engine
-/// off. Returns the recorded run.
+/// off. Whenever the car lags the cycle by more than
+/// [`CYCLE_SPEED_TOLERANCE_MPS`], the model's own split (engine as planned).
+/// Returns the recorded run.
 pub fn replay_split(
     model: &mut BoundModel,
     cycle: &DriveCycle,
@@ -147,12 +157,13 @@ pub fn replay_split(
     // EM force would leave the driver's corrections to nobody. Braking and
     // standstill: the (regenerating) EM force is commanded, the engine off.
     let has_ice_on = model.has(Role::IceOn);
-    let command = |model: &mut BoundModel, t: f64| -> Result<()> {
+    let command = |model: &mut BoundModel, t: f64, v_ref: f64| -> Result<()> {
         let k = stage_at(t);
         let engine_on = f_ice_n[k] > 0.0;
         let electric = !engine_on && stages[k].f_w_n > 0.0 && !stages[k].standstill();
         let running = !has_ice_on || model.get(Role::IceOn)? > 0.5;
-        let own_split = electric || (engine_on && !running);
+        let lagging = v_ref - model.get(Role::WheelSpeed)? > CYCLE_SPEED_TOLERANCE_MPS;
+        let own_split = electric || (engine_on && !running) || lagging;
         let mut f_em = f_em_n[k];
         if engine_on && running && has_soc {
             let s = &stages[k];
@@ -173,7 +184,7 @@ pub fn replay_split(
     if has_slope {
         model.set(Role::SlopeRef, cycle.slope_at(t0))?;
     }
-    command(model, t0)?;
+    command(model, t0, v0)?;
     record(model, &mut run, 0.0, v0)?;
     let start = std::time::Instant::now();
     for k in 0..n {
@@ -184,7 +195,7 @@ pub fn replay_split(
         if has_slope {
             model.set(Role::SlopeRef, cycle.slope_at(t0 + t_next))?;
         }
-        command(model, stages[0].t_s + t)?;
+        command(model, stages[0].t_s + t, vr)?;
         model.step(t_next - t)?;
         record(model, &mut run, t_next, vr)?;
     }

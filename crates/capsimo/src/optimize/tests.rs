@@ -25,6 +25,7 @@ fn setup(nx: usize, nu: usize, final_soc: FinalSoc) -> DpSetup {
         soc_points: nx,
         control_points: nu,
         final_soc,
+        electric_driving: true,
     }
 }
 

@@ -1,8 +1,10 @@
 //! The generated (or user-given) quasi-static maps seen through the
 //! [`FuelMap`] / [`SocMap`] traits: f_ICE(gear, v_w, f_w) → mdot_f and
-//! f_EM(gear, v_w, f_w, soc) → dsoc_dt, axes found by name, limits from the
-//! stored region (or derived from the map's NaNs), evaluated speed line by speed
-//! line ([`SpeedLines`]) so that the whole region between two speeds is usable.
+//! f_EM(gear, v_w, f_w, soc) → dsoc_dt (with the no-traction drain f_aux(gear,
+//! v_w, soc) where the machine gives no force), axes found by name, limits from
+//! the stored region (or derived from the map's NaNs), evaluated speed line by
+//! speed line ([`SpeedLines`]) so that the whole region between two speeds is
+//! usable, and soc level by soc level so that each level keeps its own limits.
 
 use super::{FuelMap, SocMap};
 use crate::map::{names, ForceLimits, QuasiStaticMap};
@@ -34,11 +36,12 @@ const LIMIT_TOL_N: f64 = 1e-6;
 /// it could only use the smaller of their force limits: where the limit falls
 /// steeply with speed (an engine or machine at full power, F_max ∝ 1/v) that cut
 /// up to one speed step's worth of force (2,300 → 2,050 N at 9 m/s for the HEV's
-/// machine in 2nd gear). Here the value at (gear, v, F[, soc]) is the linear blend
-/// in v of the two neighbouring speed lines at the same F, each line taken inside
-/// its own limits and continued linearly from its last force step beyond them,
-/// and the limits are the linear interpolation of the two lines' limits. At the
-/// breakpoints, and wherever all corners exist, this is the multilinear value.
+/// machine in 2nd gear). Here the value at (gear, v, F[, soc level]) is the linear
+/// blend in v of the two neighbouring speed lines at the same F, each line taken
+/// inside its own limits (those of its soc level, for f_EM) and continued linearly
+/// from its last force step beyond them, and the limits are the linear
+/// interpolation of the two lines' limits. At the breakpoints, and wherever all
+/// corners exist, this is the multilinear value.
 struct SpeedLines<'a> {
     q: &'a QuasiStaticMap,
     out: usize,
@@ -46,15 +49,25 @@ struct SpeedLines<'a> {
 }
 
 impl<'a> SpeedLines<'a> {
-    /// Value of line `vi` (gear index `gi`) at load `f` and, for f_EM, `soc`.
-    fn line(&self, gi: usize, vi: usize, f: f64, soc: Option<f64>) -> Option<f64> {
+    fn n_speeds(&self) -> usize {
+        self.q.map.axes()[1].len()
+    }
+
+    /// The stored limits of line `vi` of gear index `gi` on soc level `si` (0 for f_ICE).
+    #[inline]
+    fn line_limits(&self, gi: usize, vi: usize, si: usize) -> Option<(f64, f64)> {
+        self.limits.at(gi * self.n_speeds() + vi, si)
+    }
+
+    /// Value of line `vi` (gear index `gi`) at load `f` on soc level `si` (f_EM; None for f_ICE).
+    fn line(&self, gi: usize, vi: usize, f: f64, si: Option<usize>) -> Option<f64> {
         let axes = self.q.map.axes();
-        let nv = axes[1].len();
-        let (lo, hi) = self.limits.at_point(gi * nv + vi)?;
+        let (lo, hi) = self.line_limits(gi, vi, si.unwrap_or(0))?;
         let x = |ff: f64| {
             let mut x = [axes[0].values()[gi], axes[1].values()[vi], ff, 0.0];
-            let n = if let Some(s) = soc {
-                x[3] = s;
+            let n = if let Some(s) = si {
+                // exactly on the level: the interpolation reads this level only
+                x[3] = axes[3].values()[s];
                 4
             } else {
                 3
@@ -79,28 +92,42 @@ impl<'a> SpeedLines<'a> {
         }
     }
 
-    /// The limits at (gear, v): linear between the speed lines.
-    fn limits_at(&self, gear: u32, v_mps: f64) -> Option<(f64, f64)> {
-        self.limits.limits_at(&[gear as f64, v_mps])
+    /// The limits between lines `vi` and `vi + 1` at weight `t` (linear), on soc level `si`.
+    #[inline]
+    fn limits_between(&self, gi: usize, vi: usize, t: f64, si: usize) -> Option<(f64, f64)> {
+        let a = if t < 1.0 {
+            self.line_limits(gi, vi, si)?
+        } else {
+            (0.0, 0.0)
+        };
+        let b = if t > 0.0 {
+            self.line_limits(gi, vi + 1, si)?
+        } else {
+            (0.0, 0.0)
+        };
+        Some(((1.0 - t) * a.0 + t * b.0, (1.0 - t) * a.1 + t * b.1))
     }
 
-    /// The value at (gear, v, f[, soc]): the blend of the speed lines inside the (linear)
-    /// limits, NaN outside them or where a line has a hole. Where a cell has all its
-    /// corners this is the multilinear value (interpolating each line, then in v, is
-    /// multilinear interpolation); the path taken depends on (gear, v, f) only, so the
-    /// value stays linear in soc between soc breakpoints, as [`SocMap`] promises.
-    fn value(&self, gear: u32, v_mps: f64, f: f64, soc: Option<f64>) -> f64 {
+    /// Where (gear, v) lies: the gear index and the speed cell `(vi, t)`.
+    #[inline]
+    fn locate(&self, gear: u32, v_mps: f64) -> Option<(usize, usize, f64)> {
         let axes = self.q.map.axes();
-        let (Some(gi), Some((vi, t))) = (axes[0].position(gear as f64), axes[1].locate(v_mps)) else {
-            return f64::NAN;
-        };
-        match self.limits_at(gear, v_mps) {
+        let gi = axes[0].position(gear as f64)?;
+        let (vi, t) = axes[1].locate(v_mps)?;
+        Some((gi, vi, t))
+    }
+
+    /// The value in speed cell (vi, t) of gear index gi at load f on soc level `si`:
+    /// the blend of the two speed lines inside the (linear) limits, NaN outside them
+    /// or where a line has a hole.
+    fn value_in(&self, gi: usize, vi: usize, t: f64, f: f64, si: Option<usize>) -> f64 {
+        match self.limits_between(gi, vi, t, si.unwrap_or(0)) {
             Some((lo, hi)) if f >= lo - LIMIT_TOL_N && f <= hi + LIMIT_TOL_N => {}
             _ => return f64::NAN,
         }
-        let a = if t < 1.0 { self.line(gi, vi, f, soc) } else { Some(0.0) };
+        let a = if t < 1.0 { self.line(gi, vi, f, si) } else { Some(0.0) };
         let b = if t > 0.0 {
-            self.line(gi, vi + 1, f, soc)
+            self.line(gi, vi + 1, f, si)
         } else {
             Some(0.0)
         };
@@ -111,28 +138,35 @@ impl<'a> SpeedLines<'a> {
     }
 }
 
-/// Below this wheel speed [m/s] a vehicle is launching: f_ICE and its limits
-/// are taken at the next speed breakpoint (up to this speed) where the map has
-/// them, when the map has nothing at the speed itself.
-///
-/// Why: a map made at steady states has no points where the engine would run
-/// below idle speed with the clutch locked, yet every start from rest needs
-/// engine torque there (the real car slips its clutch). With the clutch
-/// slipping the engine turns at least as fast as at that breakpoint while
-/// giving the same torque, so its fuel flow is that of the breakpoint.
-pub const LAUNCH_SPEED_MPS: f64 = 3.0;
-
-/// f_ICE as a [`FuelMap`], with the launch rule of [`LAUNCH_SPEED_MPS`].
+/// f_ICE as a [`FuelMap`], with the launch rule of [`IceMap::with_launch`].
 pub struct IceMap<'a> {
     q: &'a QuasiStaticMap,
     lines: SpeedLines<'a>,
-    /// Speed breakpoints up to the launch speed, ascending.
-    launch_speeds: Vec<f64>,
+    /// Per gear index, the lowest speed line the map defines (any force), when
+    /// the launch rule is on; None = no line at all, or the rule off.
+    launch_line: Vec<Option<usize>>,
 }
 
 impl<'a> IceMap<'a> {
-    /// Checks the axes (`gear`, `v_w`, `f_w`, the last one the load axis) and the `mdot_f` output.
+    /// f_ICE with the launch rule on (see [`IceMap::with_launch`]).
     pub fn new(q: &'a QuasiStaticMap) -> Result<Self> {
+        Self::with_launch(q, true)
+    }
+
+    /// Checks the axes (`gear`, `v_w`, `f_w`, the last one the load axis) and the
+    /// `mdot_f` output.
+    ///
+    /// The launch rule (`launch = true`): per gear, the lowest speed line the map
+    /// defines stands for the clutch slipping at idle. Below that speed the
+    /// engine cannot turn with the clutch locked, yet every start from rest needs
+    /// engine torque there; with the clutch slipping it turns as on that line and
+    /// gives the same torque, so its fuel flow and force limits are that line's,
+    /// unblended (a blend with the undefined speeds below could only invent
+    /// values). A map capsimo made has its 0 m/s line in every gear (the launch
+    /// limit v → 0+, the clutch slipping), so the rule changes nothing there; for
+    /// a map from elsewhere it is the study's switch `optimize.launch_clutch_slip`.
+    /// With it off, a point below a gear's lowest line is outside f_ICE.
+    pub fn with_launch(q: &'a QuasiStaticMap, launch: bool) -> Result<Self> {
         let at = [
             axis(q, names::GEAR, "gear")?,
             axis(q, names::SPEED, "wheel speed")?,
@@ -153,43 +187,49 @@ impl<'a> IceMap<'a> {
             out,
             limits: limits_of(q, 2, out)?,
         };
-        let launch_speeds = q.map.axes()[1]
-            .values()
-            .iter()
-            .copied()
-            .filter(|&v| v <= LAUNCH_SPEED_MPS + 1e-9)
+        let (ng, nv) = (q.map.axes()[0].len(), q.map.axes()[1].len());
+        let launch_line = (0..ng)
+            .map(|gi| {
+                if launch {
+                    (0..nv).find(|&vi| lines.line_limits(gi, vi, 0).is_some())
+                } else {
+                    None
+                }
+            })
             .collect();
-        Ok(IceMap {
-            q,
-            lines,
-            launch_speeds,
-        })
+        Ok(IceMap { q, lines, launch_line })
+    }
+
+    /// The launch line of `gear` and its speed, when `v_mps` lies below it.
+    #[inline]
+    fn launching(&self, gear: u32, v_mps: f64) -> Option<(usize, usize)> {
+        let gi = self.q.map.axes()[0].position(gear as f64)?;
+        let vl = self.launch_line.get(gi).copied().flatten()?;
+        (v_mps >= 0.0 && v_mps < self.q.map.axes()[1].values()[vl]).then_some((gi, vl))
+    }
+
+    /// The speed [m/s] below which `gear` launches on its lowest defined line (None:
+    /// the rule is off, or the gear has no line).
+    pub fn launch_speed_mps(&self, gear: u32) -> Option<f64> {
+        let gi = self.q.map.axes()[0].position(gear as f64)?;
+        let vl = self.launch_line.get(gi).copied().flatten()?;
+        Some(self.q.map.axes()[1].values()[vl])
     }
 
     fn at_speed(&self, gear: u32, v_mps: f64, f_ice_n: f64) -> f64 {
-        self.lines.value(gear, v_mps, f_ice_n, None)
-    }
-
-    /// The speeds a launch at `v_mps` may borrow from: breakpoints above it up to the launch speed.
-    fn launch_from(&self, v_mps: f64) -> impl Iterator<Item = f64> + '_ {
-        let launching = v_mps < LAUNCH_SPEED_MPS;
-        self.launch_speeds
-            .iter()
-            .copied()
-            .filter(move |&b| launching && b > v_mps)
+        if let Some((gi, vl)) = self.launching(gear, v_mps) {
+            return self.lines.value_in(gi, vl, 0.0, f_ice_n, None);
+        }
+        match self.lines.locate(gear, v_mps) {
+            Some((gi, vi, t)) => self.lines.value_in(gi, vi, t, f_ice_n, None),
+            None => f64::NAN,
+        }
     }
 }
 
 impl FuelMap for IceMap<'_> {
     fn fuel_kg_s(&self, gear: u32, v_mps: f64, f_ice_n: f64) -> f64 {
-        let m = self.at_speed(gear, v_mps, f_ice_n);
-        if m.is_finite() {
-            return m;
-        }
-        self.launch_from(v_mps)
-            .map(|b| self.at_speed(gear, b, f_ice_n))
-            .find(|m| m.is_finite())
-            .unwrap_or(f64::NAN)
+        self.at_speed(gear, v_mps, f_ice_n)
     }
     /// The map's own no-load point: f_ICE at F_w = 0 in the lowest gear at the
     /// lowest speed breakpoint that has it. A generated map holds the engine
@@ -203,10 +243,19 @@ impl FuelMap for IceMap<'_> {
             .map(|&v| self.at_speed(gear as u32, v, 0.0))
             .find(|m| m.is_finite() && *m >= 0.0)
     }
+    /// The smallest spacing of the map's force axis.
+    fn force_step_n(&self) -> f64 {
+        let b = self.q.map.axes()[2].values();
+        b.windows(2)
+            .map(|w| w[1] - w[0])
+            .fold(f64::INFINITY, |a, d| if d < a { d } else { a })
+    }
     fn ice_force_limits_n(&self, gear: u32, v_mps: f64) -> Option<(f64, f64)> {
-        self.lines
-            .limits_at(gear, v_mps)
-            .or_else(|| self.launch_from(v_mps).find_map(|b| self.lines.limits_at(gear, b)))
+        if let Some((gi, vl)) = self.launching(gear, v_mps) {
+            return self.lines.line_limits(gi, vl, 0);
+        }
+        let (gi, vi, t) = self.lines.locate(gear, v_mps)?;
+        self.lines.limits_between(gi, vi, t, 0)
     }
 }
 
@@ -214,17 +263,74 @@ impl FuelMap for IceMap<'_> {
 /// axis counts as on its edge.
 const SOC_EDGE_TOL: f64 = 1e-9;
 
-/// f_EM as a [`SocMap`].
+/// The no-traction drain f_aux(gear, v_w, soc) → dsoc_dt.
+struct Drain<'a> {
+    q: &'a QuasiStaticMap,
+    out: usize,
+}
+
+impl Drain<'_> {
+    fn new(q: &QuasiStaticMap) -> Result<Drain<'_>> {
+        let at = [
+            axis(q, names::GEAR, "gear")?,
+            axis(q, names::SPEED, "wheel speed")?,
+            axis(q, names::SOC, "state of charge")?,
+        ];
+        if q.map.axes().len() != 3 || at != [0, 1, 2] {
+            return Err(Error::Other(format!(
+                "map '{}' must have exactly the axes gear, v_w, soc in this order",
+                q.meta.kind
+            )));
+        }
+        let out = q
+            .map
+            .output_index(names::DSOC_DT)
+            .ok_or_else(|| Error::Other(format!("map '{}' has no output '{}'", q.meta.kind, names::DSOC_DT)))?;
+        Ok(Drain { q, out })
+    }
+
+    /// d soc/dt [1/s] at (gear, v, soc) (soc clamped to the axis: the drain is
+    /// read at f_EM's soc levels, which the drain map was made at); NaN where
+    /// the map has no value.
+    #[inline]
+    fn at(&self, gear: u32, v_mps: f64, soc: f64) -> f64 {
+        let s = &self.q.map.axes()[2];
+        self.q
+            .map
+            .interp(self.out, &[gear as f64, v_mps, soc.clamp(s.min(), s.max())])
+            .unwrap_or(f64::NAN)
+    }
+
+    /// At rest (neutral, or standstill): the lowest gear at 0 m/s.
+    fn at_rest(&self, soc: f64) -> f64 {
+        match self.q.map.axes()[0].values().first() {
+            Some(&g) => self.at(g as u32, 0.0, soc),
+            None => f64::NAN,
+        }
+    }
+}
+
+/// f_EM as a [`SocMap`], with the no-traction drain where the machine gives no force.
 pub struct EmMap<'a> {
     q: &'a QuasiStaticMap,
     lines: SpeedLines<'a>,
+    drain: Option<Drain<'a>>,
     soc_lo: f64,
     soc_hi: f64,
 }
 
 impl<'a> EmMap<'a> {
     /// Checks the axes (`gear`, `v_w`, `f_w`, `soc`) and the `dsoc_dt` output.
+    /// Without a drain map, a zero machine force where f_EM has no value reads
+    /// as no drain at all (see [`EmMap::with_drain`]).
     pub fn new(q: &'a QuasiStaticMap) -> Result<Self> {
+        Self::with_drain(q, None)
+    }
+
+    /// f_EM with the no-traction drain f_aux (axes `gear`, `v_w`, `soc`, output
+    /// `dsoc_dt`): at F_EM = 0 on a soc level where f_EM has no value (above the
+    /// speeds the machine alone could hold, say) d soc/dt is the drain there, not 0.
+    pub fn with_drain(q: &'a QuasiStaticMap, drain: Option<&'a QuasiStaticMap>) -> Result<Self> {
         let at = [
             axis(q, names::GEAR, "gear")?,
             axis(q, names::SPEED, "wheel speed")?,
@@ -250,6 +356,7 @@ impl<'a> EmMap<'a> {
         Ok(EmMap {
             q,
             lines,
+            drain: drain.map(Drain::new).transpose()?,
             soc_lo: soc_axis.min(),
             soc_hi: soc_axis.max(),
         })
@@ -258,6 +365,11 @@ impl<'a> EmMap<'a> {
     /// The soc range the map covers.
     pub fn soc_range(&self) -> (f64, f64) {
         (self.soc_lo, self.soc_hi)
+    }
+
+    /// Whether a no-traction drain map is attached.
+    pub fn has_drain(&self) -> bool {
+        self.drain.is_some()
     }
 }
 
@@ -274,23 +386,65 @@ impl EmMap<'_> {
             soc
         }
     }
+
+    /// d soc/dt on soc level `si` in speed cell (vi, t): f_EM, or at zero force
+    /// where f_EM has none the drain of that level.
+    #[inline]
+    fn level_rate(&self, gear: u32, v_mps: f64, cell: (usize, usize, f64), f: f64, si: usize) -> f64 {
+        let (gi, vi, t) = cell;
+        let r = self.lines.value_in(gi, vi, t, f, Some(si));
+        if r.is_nan() && f == 0.0 {
+            if let Some(d) = &self.drain {
+                return d.at(gear, v_mps, self.q.map.axes()[3].values()[si]);
+            }
+        }
+        r
+    }
 }
 
 impl SocMap for EmMap<'_> {
     fn soc_dot_per_s(&self, gear: u32, v_mps: f64, f_em_n: f64, soc: f64) -> f64 {
-        self.lines.value(gear, v_mps, f_em_n, Some(self.snap_soc(soc)))
+        let Some((si, ts)) = self.q.map.axes()[3].locate(self.snap_soc(soc)) else {
+            return f64::NAN;
+        };
+        let Some(cell) = self.lines.locate(gear, v_mps) else {
+            return f64::NAN;
+        };
+        let a = self.level_rate(gear, v_mps, cell, f_em_n, si);
+        if ts == 0.0 {
+            return a;
+        }
+        (1.0 - ts) * a + ts * self.level_rate(gear, v_mps, cell, f_em_n, si + 1)
     }
     fn soc_breakpoints(&self) -> Option<&[f64]> {
-        // Multilinear in (gear, v_w, f_w, soc): linear in soc between the axis's breakpoints.
+        // Level by level, linear in soc between the axis's breakpoints.
         Some(self.q.map.axes()[3].values())
     }
     fn locate_soc(&self, soc: f64) -> Option<(usize, f64)> {
-        // The same snapping and cell search as the 4-D interpolation itself.
+        // The same snapping and cell search as the evaluation itself.
         self.q.map.axes()[3].locate(self.snap_soc(soc))
     }
-    fn em_force_limits_n(&self, gear: u32, v_mps: f64, _soc: f64) -> Option<(f64, f64)> {
-        // The limits are stored per (gear, v_w); soc-dependent holes are the map's own NaN.
-        self.lines.limits_at(gear, v_mps)
+    /// The limits at (gear, v, soc): those of soc's level, or between two levels
+    /// the range both levels' limits allow (the value blends both levels).
+    fn em_force_limits_n(&self, gear: u32, v_mps: f64, soc: f64) -> Option<(f64, f64)> {
+        let (si, ts) = self.q.map.axes()[3].locate(self.snap_soc(soc))?;
+        let (gi, vi, t) = self.lines.locate(gear, v_mps)?;
+        let a = self.lines.limits_between(gi, vi, t, si)?;
+        if ts == 0.0 {
+            return Some(a);
+        }
+        let b = self.lines.limits_between(gi, vi, t, si + 1)?;
+        let (lo, hi) = (if a.0 > b.0 { a.0 } else { b.0 }, if a.1 < b.1 { a.1 } else { b.1 });
+        (lo <= hi).then_some((lo, hi))
+    }
+    fn no_traction_drain_per_s(&self, gear: u32, v_mps: f64, soc: f64) -> Option<f64> {
+        let d = self.drain.as_ref()?;
+        let r = if gear == 0 {
+            d.at_rest(soc)
+        } else {
+            d.at(gear, v_mps, soc)
+        };
+        r.is_finite().then_some(r)
     }
 }
 

@@ -9,10 +9,13 @@
 //!   supplies F_ICE = max(F_w − F_EM, 0) and the friction brakes take the rest
 //!   (F_brk = F_w − F_EM − F_ICE ≤ 0). Burning fuel to brake it away again, or
 //!   driving the EM beyond F_w into the brakes, is never better, so no other
-//!   split is searched.
+//!   split is searched. F_EM = F_w (pure electric) and F_EM = 0 (engine alone,
+//!   machine idle) are exact members of every stage's control set.
 //! * Parallel HEV: F_ICE = 0 means the engine is off and burns nothing
 //!   (ṁ_f = 0): the paper's criterion lets the ICE switch on and off
-//!   instantly and for free.
+//!   instantly and for free. An engine force the map cannot resolve (below
+//!   [`ENGINE_OFF_FRACTION`] of f_ICE's force step) is no force: round-off of
+//!   F_w − F_EM never runs the engine.
 //! * Conventional car: its engine cannot stop, so its replay burns what its
 //!   own f_ICE says everywhere — at F_w ≤ 0 the map's value at (γ, v, F_w)
 //!   (fuel cut-off ≈ 0 or idling, as the map knows; the brakes take what lies
@@ -21,18 +24,23 @@
 //!   improvement thus includes what stop-start saves, as it does on the
 //!   real cars (see [`simulate_conventional`]).
 //! * Standstill (v_w below [`STANDSTILL_MPS`] averaged over a stage): no power
-//!   flows; the HEV burns nothing (the conventional car idles) and
-//!   d soc/dt = f_EM(γ, v, 0, soc) when the map has that point, else 0.
-//! * An EM at exactly zero force whose map has no value at (γ, v) is idle
-//!   (d soc/dt = 0); any other point outside a map's region is infeasible.
-//! * Launch: below [`LAUNCH_SPEED_MPS`] a point that f_ICE lacks is taken at
-//!   the next speed breakpoint that has it (clutch slipping, see [`IceMap`]).
+//!   flows; the HEV burns nothing (the conventional car idles) and the machine
+//!   gives no force: d soc/dt = f_EM(γ, v, 0, soc).
+//! * The machine at zero force: f_EM(γ, v, 0, soc) where f_EM has that point;
+//!   where it has not (above the speeds the machine alone can hold, or a soc
+//!   level that cannot hold this speed), the no-traction drain f_aux(γ, v, soc)
+//!   (auxiliaries and the idle machine, measured through the model); in neutral
+//!   the drain at rest ([`SocMap::no_traction_drain_per_s`]). Only a map set
+//!   without a drain map leaves d soc/dt = 0 there (reported). Any other point
+//!   outside a map's region is infeasible, and so is a soc level's hole.
+//! * Launch: per gear, below the lowest speed line f_ICE defines, the engine
+//!   runs as on that line (the clutch slipping at idle, see [`IceMap::with_launch`]).
 
 mod maps;
 mod soc_table;
 mod trace;
 
-pub use maps::{EmMap, IceMap, LAUNCH_SPEED_MPS};
+pub use maps::{EmMap, IceMap};
 #[cfg(test)]
 pub(crate) use soc_table::tests as soc_table_tests;
 pub use soc_table::SocGridRates;
@@ -63,7 +71,18 @@ pub trait FuelMap: Send + Sync {
         let m = self.fuel_kg_s(1, 0.0, 0.0);
         (m.is_finite() && m >= 0.0).then_some(m)
     }
+    /// The force resolution of the map [N] (its force step): an engine force
+    /// below [`ENGINE_OFF_FRACTION`] of it is no force. The default, 1 N, suits
+    /// analytic maps.
+    fn force_step_n(&self) -> f64 {
+        1.0
+    }
 }
+
+/// An engine force below this fraction of f_ICE's force step is no force (the
+/// engine is off): the landing tolerance of map generation, so a force the map
+/// itself cannot resolve does not run the engine.
+pub const ENGINE_OFF_FRACTION: f64 = 0.01;
 
 /// f_EM (eq. 6): d soc/dt of the powertrain driven by the EM alone.
 pub trait SocMap: Send + Sync {
@@ -87,6 +106,12 @@ pub trait SocMap: Send + Sync {
     /// breakpoints with no tolerance.
     fn locate_soc(&self, soc: f64) -> Option<(usize, f64)> {
         self.soc_breakpoints().and_then(|b| locate_in(b, soc))
+    }
+    /// d soc/dt [1/s] with the machine giving no force and no traction (the
+    /// auxiliaries and the idle machine) at (γ, v, soc); γ = 0 (neutral) means
+    /// at rest. None where not known (the default).
+    fn no_traction_drain_per_s(&self, _gear: u32, _v_mps: f64, _soc: f64) -> Option<f64> {
+        None
     }
 }
 
@@ -178,7 +203,7 @@ fn interp(t: &[f64], y: &[f64], x: f64) -> f64 {
 }
 
 /// Time-mean of the piecewise-linear interpolant of (t, y) over [a, b] (exact).
-fn mean_linear(t: &[f64], y: &[f64], a: f64, b: f64) -> f64 {
+pub(crate) fn mean_linear(t: &[f64], y: &[f64], a: f64, b: f64) -> f64 {
     let mut xs = vec![a];
     let lo = t.partition_point(|&ti| ti <= a);
     let hi = t.partition_point(|&ti| ti < b);
@@ -236,9 +261,18 @@ pub struct Split {
     pub f_brk_n: f64,
 }
 
+/// The tolerance below which an engine force is no force for `fuel` [N]
+/// ([`ENGINE_OFF_FRACTION`] of its force step).
+pub fn engine_off_tol_n(fuel: &dyn FuelMap) -> f64 {
+    ENGINE_OFF_FRACTION * fuel.force_step_n()
+}
+
 /// The split for a chosen EM force: the engine supplies what the EM does not,
-/// the brakes take any surplus (F_brk ≤ 0).
-pub fn split_for_em(stage: &Stage, f_em_n: f64) -> Split {
+/// the brakes take any surplus (F_brk ≤ 0). An engine force of at most
+/// `off_tol_n` is none: the machine takes it (F_EM = F_w, engine off), so that
+/// round-off in F_w − F_EM never starts the engine. The conventional car, whose
+/// engine never stops, passes 0.
+pub fn split_for_em(stage: &Stage, f_em_n: f64, off_tol_n: f64) -> Split {
     if stage.standstill() {
         return Split {
             f_ice_n: 0.0,
@@ -246,11 +280,16 @@ pub fn split_for_em(stage: &Stage, f_em_n: f64) -> Split {
             f_brk_n: stage.f_w_n.min(0.0),
         };
     }
-    let f_ice = (stage.f_w_n - f_em_n).max(0.0);
+    let mut f_em = f_em_n;
+    let mut f_ice = (stage.f_w_n - f_em).max(0.0);
+    if f_ice > 0.0 && f_ice <= off_tol_n {
+        f_em = stage.f_w_n;
+        f_ice = 0.0;
+    }
     Split {
         f_ice_n: f_ice,
-        f_em_n,
-        f_brk_n: stage.f_w_n - f_em_n - f_ice,
+        f_em_n: f_em,
+        f_brk_n: (stage.f_w_n - f_em - f_ice).min(0.0),
     }
 }
 
@@ -264,14 +303,19 @@ pub fn fuel_flow_kg_s(fuel: &dyn FuelMap, stage: &Stage, f_ice_n: f64) -> f64 {
     }
 }
 
-/// d soc/dt [1/s] at a split and soc, with the idle and standstill rules of the
-/// module docs; NaN when the point is outside f_EM.
+/// d soc/dt [1/s] at a split and soc, with the zero-force, neutral and
+/// standstill rules of the module docs; NaN when the point is outside f_EM.
 pub fn soc_rate_per_s(em: &dyn SocMap, stage: &Stage, f_em_n: f64, soc: f64) -> f64 {
     if stage.gear == 0 {
-        return 0.0;
+        return neutral_rate(em, stage, soc);
     }
     let f = effective_em_force_n(stage, f_em_n);
-    idle_rule(f, em.soc_dot_per_s(stage.gear, stage.v_mps, f, soc))
+    idle_rule(em, stage, f, soc, em.soc_dot_per_s(stage.gear, stage.v_mps, f, soc))
+}
+
+/// In neutral the machine gives no force: the drain at rest (0 where unknown).
+fn neutral_rate(em: &dyn SocMap, stage: &Stage, soc: f64) -> f64 {
+    em.no_traction_drain_per_s(0, stage.v_mps, soc).unwrap_or(0.0)
 }
 
 /// The EM force f_EM is read at: none flows at standstill.
@@ -283,14 +327,25 @@ fn effective_em_force_n(stage: &Stage, f_em_n: f64) -> f64 {
     }
 }
 
-/// An EM at zero force where f_EM has no value is idle (d soc/dt = 0); any
-/// other point outside f_EM stays NaN.
-fn idle_rule(f_em_n: f64, r: f64) -> f64 {
+/// A machine at zero force where f_EM (with its drain) has no value: the map's
+/// no-traction drain if it knows one, else no drain at all (only a map set
+/// without a drain map); any other point outside f_EM stays NaN.
+fn idle_rule(em: &dyn SocMap, stage: &Stage, f_em_n: f64, soc: f64, r: f64) -> f64 {
     if !r.is_finite() && f_em_n == 0.0 {
-        0.0
+        em.no_traction_drain_per_s(stage.gear, stage.v_mps, soc).unwrap_or(0.0)
     } else {
         r
     }
+}
+
+/// Whether the d soc/dt of the machine at zero force is unknown at (stage, soc):
+/// neither f_EM nor a drain map has a value, so [`soc_rate_per_s`] reads 0 there.
+pub fn drain_unknown(em: &dyn SocMap, stage: &Stage, soc: f64) -> bool {
+    if stage.gear == 0 {
+        return em.no_traction_drain_per_s(0, stage.v_mps, soc).is_none();
+    }
+    !em.soc_dot_per_s(stage.gear, stage.v_mps, 0.0, soc).is_finite()
+        && em.no_traction_drain_per_s(stage.gear, stage.v_mps, soc).is_none()
 }
 
 /// Error for a stage the powertrain cannot drive; names the time step and the constraint.
@@ -306,26 +361,74 @@ fn infeasible(k: usize, s: &Stage, constraint: &str, detail: String) -> Error {
     }
 }
 
-/// Number of soc samples used to take the envelope of the EM limits over the soc window.
+/// Number of soc samples used to take the envelope of the EM limits over the
+/// soc window of a map that does not declare its soc breakpoints.
 const ENVELOPE_SOC_SAMPLES: usize = 5;
 
-/// The EM force range over a soc window: the widest limits found at
-/// [`ENVELOPE_SOC_SAMPLES`] soc values (individual (soc, F_EM) points outside
-/// f_EM are then infeasible one by one).
+/// The EM force range over a soc window: the widest limits found at the
+/// window's edges and at every soc breakpoint of f_EM inside it (between two
+/// breakpoints the limits lie within both levels'), or at
+/// [`ENVELOPE_SOC_SAMPLES`] soc values of a map without breakpoints.
+/// Individual (soc, F_EM) points outside f_EM are then infeasible one by one.
 fn em_envelope(em: &dyn SocMap, s: &Stage, soc_min: f64, soc_max: f64) -> Option<(f64, f64)> {
     let mut env: Option<(f64, f64)> = None;
-    for i in 0..ENVELOPE_SOC_SAMPLES {
-        let soc = soc_min + (soc_max - soc_min) * i as f64 / (ENVELOPE_SOC_SAMPLES - 1) as f64;
+    let mut take = |soc: f64| {
         if let Some((lo, hi)) = em.em_force_limits_n(s.gear, s.v_mps, soc) {
             if lo.is_finite() && hi.is_finite() && lo <= hi {
                 env = Some(match env {
-                    Some((a, b)) => (a.min(lo), b.max(hi)),
+                    Some((a, b)) => (if lo < a { lo } else { a }, if hi > b { hi } else { b }),
                     None => (lo, hi),
                 });
             }
         }
+    };
+    match em.soc_breakpoints() {
+        Some(b) => {
+            take(soc_min);
+            for &x in b.iter().filter(|&&x| x > soc_min && x < soc_max) {
+                take(x);
+            }
+            take(soc_max);
+        }
+        None => {
+            for i in 0..ENVELOPE_SOC_SAMPLES {
+                take(soc_min + (soc_max - soc_min) * i as f64 / (ENVELOPE_SOC_SAMPLES - 1) as f64);
+            }
+        }
     }
     env
+}
+
+/// The control set of one stage: `n` EM forces evenly over [lo, hi] (both
+/// ends exact), with F_EM = 0 and F_EM = F_w made exact members where they lie
+/// inside: a grid force within `tol` of one of them is moved onto it,
+/// otherwise it is inserted (ascending order kept).
+fn control_set(out: &mut Vec<f64>, lo: f64, hi: f64, n: usize, f_w_n: f64) {
+    let start = out.len();
+    if hi - lo <= 1e-9 * hi.abs().max(1.0) {
+        out.push(lo);
+        return;
+    }
+    let step = (hi - lo) / (n - 1) as f64;
+    for i in 0..n {
+        out.push(if i == n - 1 { hi } else { lo + step * i as f64 });
+    }
+    let tol = 1e-6 * step;
+    for exact in [0.0, f_w_n] {
+        if !(exact > lo && exact < hi) {
+            continue;
+        }
+        let set = &mut out[start..];
+        let at = set.partition_point(|&u| u < exact);
+        let near = [at.checked_sub(1), Some(at)]
+            .into_iter()
+            .flatten()
+            .find(|&i| i < set.len() && (set[i] - exact).abs() <= tol);
+        match near {
+            Some(i) => set[i] = exact,
+            None => out.insert(start + at, exact),
+        }
+    }
 }
 
 /// The parallel HEV as a DP problem (paper eq. 19): per stage a set of EM
@@ -360,6 +463,23 @@ impl<'a> ParallelProblem<'a> {
         soc_min: f64,
         soc_max: f64,
     ) -> Result<Self> {
+        Self::with_rules(stages, fuel, em, control_points, soc_min, soc_max, true)
+    }
+
+    /// As [`ParallelProblem::new`]; with `electric_driving = false` the engine
+    /// must run whenever the wheels need traction (F_w > 0 while moving): the
+    /// EM force stops short of F_w by twice the engine-off tolerance, so the
+    /// engine gives at least a force it burns its zero-load fuel for. Standstill
+    /// and braking keep the engine off (stop-start and regeneration stay).
+    pub fn with_rules(
+        stages: Vec<Stage>,
+        fuel: &'a dyn FuelMap,
+        em: &'a dyn SocMap,
+        control_points: usize,
+        soc_min: f64,
+        soc_max: f64,
+        electric_driving: bool,
+    ) -> Result<Self> {
         if control_points < 2 {
             return Err(Error::config(
                 "study",
@@ -374,28 +494,21 @@ impl<'a> ParallelProblem<'a> {
                 format!("the soc window [{soc_min}, {soc_max}] is empty"),
             ));
         }
-        let mut controls_n = Vec::with_capacity(stages.len() * (control_points + 1));
+        let off_tol = engine_off_tol_n(fuel);
+        let mut controls_n = Vec::with_capacity(stages.len() * (control_points + 2));
         let mut fuel_kg = Vec::with_capacity(controls_n.capacity());
         let mut offsets = Vec::with_capacity(stages.len() + 1);
         offsets.push(0);
         for (k, s) in stages.iter().enumerate() {
-            let (lo, hi) = Self::em_range(k, s, fuel, em, soc_min, soc_max)?;
-            let start = controls_n.len();
-            if hi - lo <= 1e-9 * hi.abs().max(1.0) {
-                controls_n.push(lo);
-            } else {
-                for i in 0..control_points {
-                    controls_n.push(lo + (hi - lo) * i as f64 / (control_points - 1) as f64);
-                }
-                let step = (hi - lo) / (control_points - 1) as f64;
-                if lo < 0.0 && hi > 0.0 && controls_n[start..].iter().all(|u| u.abs() > 1e-6 * step) {
-                    let at = start + controls_n[start..].partition_point(|&u| u < 0.0);
-                    controls_n.insert(at, 0.0);
-                }
+            let (lo, mut hi) = Self::em_range(k, s, fuel, em, soc_min, soc_max)?;
+            if !electric_driving && s.f_w_n > 0.0 && !s.standstill() && s.gear > 0 {
+                hi = hi.min(s.f_w_n - 2.0 * off_tol).max(lo);
             }
+            let start = controls_n.len();
+            control_set(&mut controls_n, lo, hi, control_points, s.f_w_n);
             let mut any = false;
             for &u in &controls_n[start..] {
-                let sp = split_for_em(s, u);
+                let sp = split_for_em(s, u, off_tol);
                 let m = fuel_flow_kg_s(fuel, s, sp.f_ice_n);
                 let c = if m.is_finite() {
                     m.max(0.0) * s.dt_s
@@ -589,10 +702,11 @@ pub fn simulate_parallel(
         distance_m: 0.0,
     };
     let mut soc = soc0;
+    let off_tol = engine_off_tol_n(fuel);
     for (k, (s, &u)) in stages.iter().zip(f_em_n).enumerate() {
         run.time_s.push(s.t_s);
         run.soc.push(soc);
-        let sp = split_for_em(s, u);
+        let sp = split_for_em(s, u, off_tol);
         let m = fuel_flow_kg_s(fuel, s, sp.f_ice_n);
         if !m.is_finite() {
             return Err(infeasible(
@@ -662,7 +776,8 @@ pub fn simulate_conventional(stages: &[Stage], fuel: &dyn FuelMap, clamp_tol: f6
     let mut clamped = 0;
     for (k, s) in stages.iter().enumerate() {
         run.time_s.push(s.t_s);
-        let mut sp = split_for_em(s, 0.0);
+        // The conventional engine never stops: no engine-off tolerance.
+        let mut sp = split_for_em(s, 0.0, 0.0);
         if sp.f_ice_n > 0.0 && s.gear == 0 {
             return Err(infeasible(
                 k,

@@ -4,7 +4,7 @@
 
 use rayon::prelude::*;
 
-use super::{effective_em_force_n, idle_rule, SocMap, Stage};
+use super::{effective_em_force_n, idle_rule, neutral_rate, SocMap, Stage};
 
 /// Where each soc of a fixed grid lies among an f_EM's soc breakpoints,
 /// found once and reused for every stage.
@@ -19,6 +19,8 @@ pub struct SocGridRates {
     end: usize,
     /// The breakpoint values of the map.
     levels: Vec<f64>,
+    /// The grid socs.
+    socs: Vec<f64>,
 }
 
 impl SocGridRates {
@@ -44,6 +46,7 @@ impl SocGridRates {
             first,
             end,
             levels,
+            socs: socs.to_vec(),
         })
     }
 
@@ -79,10 +82,12 @@ impl SocGridRates {
         let controls_n = &controls_n[..controls_n.len().min(row_len)];
         let nu = controls_n.len();
         if stage.gear == 0 {
-            out.par_chunks_mut(row_len).for_each(|row| {
-                row[..nu].fill(scale * 0.0);
-                row[nu..].fill(pad);
-            });
+            out.par_chunks_mut(row_len)
+                .zip(self.socs.par_iter())
+                .for_each(|(row, &x)| {
+                    row[..nu].fill(scale * neutral_rate(em, stage, x));
+                    row[nu..].fill(pad);
+                });
             return;
         }
         let n_lv = self.end - self.first;
@@ -103,27 +108,28 @@ impl SocGridRates {
         let lv: &[f64] = levels_scratch;
         let first = self.first;
         out.par_chunks_mut(row_len)
-            .zip(self.brackets.par_iter())
-            .for_each(|(row, b)| {
+            .zip(self.brackets.par_iter().zip(self.socs.par_iter()))
+            .for_each(|(row, (b, &x))| {
                 let (head, tail) = row.split_at_mut(nu);
                 tail.fill(pad);
+                let rule = |f: f64, r: f64| idle_rule(em, stage, effective_em_force_n(stage, f), x, r);
                 match *b {
                     None => {
                         for (d, &f) in head.iter_mut().zip(controls_n) {
-                            *d = scale * idle_rule(effective_em_force_n(stage, f), f64::NAN);
+                            *d = scale * rule(f, f64::NAN);
                         }
                     }
                     Some((i, 0.0)) => {
                         let a = &lv[(i - first) * nu..(i - first + 1) * nu];
                         for ((d, &f), &ra) in head.iter_mut().zip(controls_n).zip(a) {
-                            *d = scale * idle_rule(effective_em_force_n(stage, f), ra);
+                            *d = scale * rule(f, ra);
                         }
                     }
                     Some((i, t)) => {
                         let a = &lv[(i - first) * nu..(i - first + 1) * nu];
                         let c = &lv[(i + 1 - first) * nu..(i + 2 - first) * nu];
                         for (((d, &f), &ra), &rc) in head.iter_mut().zip(controls_n).zip(a).zip(c) {
-                            *d = scale * idle_rule(effective_em_force_n(stage, f), (1.0 - t) * ra + t * rc);
+                            *d = scale * rule(f, (1.0 - t) * ra + t * rc);
                         }
                     }
                 }
@@ -271,9 +277,14 @@ pub(crate) mod tests {
         assert!(em.soc_dot_per_s(1, 2.0, 0.0, 0.2).is_finite());
         assert!(em.soc_dot_per_s(1, 2.0, 0.0, 0.5).is_finite());
         // The hole at the top force (gear 1, v 1, F 1000, soc 0.5) takes that force out of
-        // the limits (they hold at every soc), so it is outside at any soc.
+        // the limits of soc level 0.5 only: the other levels keep their own range, and
+        // between 0.35 and 0.5 (where the value blends both levels) the smaller one holds.
+        assert_eq!(em.em_force_limits_n(1, 1.0, 0.5).map(|l| l.1), Some(500.0));
+        assert_eq!(em.em_force_limits_n(1, 1.0, 0.35).map(|l| l.1), Some(1000.0));
         assert_eq!(em.em_force_limits_n(1, 1.0, 0.4).map(|l| l.1), Some(500.0));
-        assert!(em.soc_dot_per_s(1, 1.0, 1000.0, 0.35).is_nan());
+        assert!(em.soc_dot_per_s(1, 1.0, 1000.0, 0.5).is_nan());
+        assert!(em.soc_dot_per_s(1, 1.0, 1000.0, 0.42).is_nan());
+        assert!(em.soc_dot_per_s(1, 1.0, 1000.0, 0.35).is_finite());
     }
 
     #[test]

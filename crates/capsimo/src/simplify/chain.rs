@@ -148,7 +148,7 @@ impl<'a> ChainRunner<'a> {
                 Role::WheelSpeed,
                 Role::WheelForce,
             ],
-            MapKind::Em => &[
+            MapKind::Em | MapKind::Aux => &[
                 Role::GearRequest,
                 Role::IceEnable,
                 Role::EmEnable,
@@ -211,12 +211,18 @@ impl<'a> ChainRunner<'a> {
                 m.set(Role::EmEnable, 1.0)?;
                 m.set(Role::BrakeEnable, 1.0)?;
             }
+            // The machine idle, the engine holding the speed.
+            MapKind::Aux => {
+                m.set(Role::IceEnable, 1.0)?;
+                m.set(Role::EmEnable, 0.0)?;
+                m.set(Role::BrakeEnable, 1.0)?;
+            }
         }
         m.set(Role::SpeedRef, 0.0)?;
         m.set(Role::WheelLoadForce, 0.0)?;
         m.set_if_bound(Role::SlopeRef, 0.0)?;
         self.soc_level = match grid.kind {
-            MapKind::Em => grid.socs[chain.soc_index],
+            MapKind::Em | MapKind::Aux => grid.socs[chain.soc_index],
             MapKind::Ice if self.hold_soc => self.m.get(Role::Soc)?,
             MapKind::Ice => f64::NAN,
         };
@@ -420,7 +426,7 @@ impl<'a> ChainRunner<'a> {
         m.set(Role::SpeedRef, v_ref)?;
         m.set(Role::WheelLoadForce, f_load)?;
         let brakes = match grid.kind {
-            MapKind::Ice => 1.0,
+            MapKind::Ice | MapKind::Aux => 1.0,
             MapKind::Em => f64::from(u8::from(f_load >= 0.0)),
         };
         m.set(Role::BrakeEnable, brakes)?;
@@ -451,7 +457,7 @@ impl<'a> ChainRunner<'a> {
             let f = m.get(Role::WheelForce)?;
             let y = match grid.kind {
                 MapKind::Ice => m.get(Role::FuelFlow)?,
-                MapKind::Em => m.get(Role::SocDot)?,
+                MapKind::Em | MapKind::Aux => m.get(Role::SocDot)?,
             };
             // Moving backwards (paper 3.6.1, case 1); a little slack at standstill.
             if v < -(0.5 * grid.tol_speed_step_mps).min(0.1) || (v_ref > 0.0 && v < 0.0) {

@@ -22,7 +22,7 @@ use std::time::Instant;
 
 /// Bumped whenever a change to the generator changes the maps it makes, so
 /// old caches are not reused.
-const GENERATOR_VERSION: &str = "simplify-5";
+const GENERATOR_VERSION: &str = "simplify-6";
 /// A refined round may replay this much less of the cycle [fraction] than the best so
 /// far and still count: a fit over fewer samples is not comparable otherwise.
 const COVERAGE_SLACK: f64 = 0.01;
@@ -70,9 +70,25 @@ pub struct RoundReport {
     /// Chains loaded from the journal instead of simulated.
     pub chains_from_journal: usize,
     pub chains_total: usize,
-    /// Fit of the map's output [%] (None without a validation cycle).
+    /// Fit of the map's output [%] (eq. 18 over the whole cycle; for f_EM the
+    /// lowest over its validation soc levels; None without a validation cycle).
     pub fit_percent: Option<f64>,
+    /// Share of the cycle the map replayed (for f_EM the lowest over its levels).
     pub coverage: Option<f64>,
+    /// Every validation run of the round: (soc held, fit [%], coverage).
+    #[serde(default)]
+    pub validations: Vec<LevelFit>,
+}
+
+/// The fit of one validation run.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct LevelFit {
+    /// The soc level the run was held at (f_EM), or None.
+    pub soc_hold: Option<f64>,
+    /// eq. 18 over the whole cycle [%] (None when it cannot be computed).
+    pub fit_percent: Option<f64>,
+    /// Share of the cycle the map replayed [0, 1].
+    pub coverage: f64,
 }
 
 /// A point that never settled within the cap.
@@ -105,9 +121,16 @@ pub struct MapReport {
     pub simulated_s: f64,
     /// Wall time of generation and validation over all rounds [s] (without the fixed-stop comparison).
     pub wall_s: f64,
-    /// Fit per map output [%].
+    /// Fit per map output [%] (f_EM: one entry per validation soc level,
+    /// `dsoc_dt@soc=0.40`), of the selected round.
     pub fit_percent: BTreeMap<String, f64>,
+    /// Coverage per map output [fraction of the cycle], keyed as `fit_percent`.
+    #[serde(default)]
+    pub coverage: BTreeMap<String, f64>,
     pub fit_lim_percent: f64,
+    /// Refinement also runs while the coverage is below this [%].
+    #[serde(default)]
+    pub coverage_lim_percent: f64,
     /// Refinement rounds done after the first grid.
     pub refinement_rounds: usize,
     /// The round whose map was kept: the best fit, at no loss of coverage (a
@@ -152,7 +175,8 @@ pub struct SimplifyOutcome {
 pub fn generate(job: &Job<'_>, observer: &dyn Observer) -> Result<SimplifyOutcome> {
     let kinds: &[MapKind] = match job.powertrain {
         Powertrain::Conventional => &[MapKind::Ice],
-        Powertrain::Parallel => &[MapKind::Ice, MapKind::Em],
+        // f_aux before f_EM: f_EM's validation replays the drain where the machine gives no force.
+        Powertrain::Parallel => &[MapKind::Ice, MapKind::Aux, MapKind::Em],
         Powertrain::Combined => {
             return Err(Error::Other(
                 "automatic simplification of the combined powertrain (f_EM1, f_EM2, f_trn) is not implemented; \
@@ -166,7 +190,10 @@ pub fn generate(job: &Job<'_>, observer: &dyn Observer) -> Result<SimplifyOutcom
     // Check every map's roles before any long run.
     {
         let m = new_bound(job.factory)?;
-        for &k in kinds {
+        // f_EM's roles before f_aux's (they are the same): the error names the map a user knows.
+        let mut check = kinds.to_vec();
+        check.sort_by_key(|k| *k == MapKind::Aux);
+        for k in check {
             m.require(ChainRunner::required_roles(k), &format!("the {k} map"))?;
         }
     }
@@ -178,7 +205,8 @@ pub fn generate(job: &Job<'_>, observer: &dyn Observer) -> Result<SimplifyOutcom
     for &kind in kinds {
         let grid0 = MapGrid::from_settings(kind, job.settings, &gears, job.soc_window)?;
         let key = cache_key(&identity, &spec, &grid0, job.settings)?;
-        let (qs, val, rep) = generate_map(job, observer, grid0, &key, threads)?;
+        let drain = maps.get(names::F_AUX).cloned();
+        let (qs, val, rep) = generate_map(job, observer, grid0, &key, threads, drain.as_ref())?;
         maps.insert(qs);
         validations.extend(val);
         reports.push(rep);
@@ -268,8 +296,48 @@ fn journal_path(job: &Job<'_>, key: &str, grid: &MapGrid, name: &str) -> Option<
         .map(|d| d.join(key).join(format!("{}-{name}.jsonl", grid.kind)))
 }
 
-/// The best round so far: its map, validation, number, grid and chain results.
-type BestRound = (QuasiStaticMap, Option<Validation>, usize, MapGrid, Vec<ChainResult>);
+/// The best round so far: its map, validations, number, grid and chain results.
+type BestRound = (QuasiStaticMap, Vec<Validation>, usize, MapGrid, Vec<ChainResult>);
+
+/// The soc levels f_EM is validated at: the lowest, middle and highest of the
+/// study's window, within the grid's soc levels.
+fn validation_socs(grid: &MapGrid, window: (f64, f64)) -> Vec<f64> {
+    let (Some(&first), Some(&last)) = (grid.socs.first(), grid.socs.last()) else {
+        return Vec::new();
+    };
+    let lo = window.0.clamp(first, last);
+    let hi = window.1.clamp(first, last);
+    let mut out = vec![lo, 0.5 * (lo + hi), hi];
+    out.dedup_by(|a, b| (*a - *b).abs() < 1e-12);
+    out
+}
+
+/// The worst (fit, coverage) over a round's validations: fit None if any is NaN.
+fn worst(vals: &[Validation]) -> (Option<f64>, f64) {
+    if vals.is_empty() {
+        return (None, 0.0);
+    }
+    let mut fit = Some(f64::INFINITY);
+    let mut cov = f64::INFINITY;
+    for v in vals {
+        fit = match fit {
+            Some(f) if v.fit_percent.is_finite() => Some(if v.fit_percent < f { v.fit_percent } else { f }),
+            _ => None,
+        };
+        if v.coverage < cov {
+            cov = v.coverage;
+        }
+    }
+    (fit, cov)
+}
+
+/// The key of a validation in the report: the output, with the soc held.
+fn fit_key(v: &Validation) -> String {
+    match v.soc_hold {
+        Some(s) => format!("{}@soc={s:.4}", v.output),
+        None => v.output.clone(),
+    }
+}
 
 fn generate_map(
     job: &Job<'_>,
@@ -277,7 +345,8 @@ fn generate_map(
     grid0: MapGrid,
     key: &str,
     threads: usize,
-) -> Result<(QuasiStaticMap, Option<Validation>, MapReport)> {
+    drain: Option<&QuasiStaticMap>,
+) -> Result<(QuasiStaticMap, Vec<Validation>, MapReport)> {
     let t_start = Instant::now();
     let kind = grid0.kind;
     let mut grid = grid0.clone();
@@ -288,6 +357,7 @@ fn generate_map(
     let mut first_round_sim_s = 0.0;
     let mut first_round_results: Vec<ChainResult> = Vec::new();
     let mut round = 0;
+    let cov_lim = job.settings.coverage_lim_percent / 100.0;
     loop {
         let t_round = Instant::now();
         let journal = journal_path(job, key, &grid, &format!("round{round}"));
@@ -302,16 +372,30 @@ fn generate_map(
             round,
         )?;
         let qs = assemble(job, &grid, &results)?;
-        let val = match job.cycle {
-            Some(c) => {
-                observer.phase(&format!("{kind} round {round}: validating on cycle '{}'", c.name));
+        let mut vals = Vec::new();
+        // f_aux is not validated on a cycle (nor refined): it is read where f_EM has no value.
+        if let (Some(c), false) = (job.cycle, kind == MapKind::Aux) {
+            let holds: Vec<Option<f64>> = match kind {
+                MapKind::Em => validation_socs(&grid, job.soc_window).into_iter().map(Some).collect(),
+                _ => vec![None],
+            };
+            for hold in holds {
+                let at = hold.map(|s| format!(" with soc held at {s:.3}")).unwrap_or_default();
+                observer.phase(&format!("{kind} round {round}: validating on cycle '{}'{at}", c.name));
                 let mut m = new_bound(job.factory)?;
-                // f_EM is validated with soc held mid-window (see validate_map).
-                let hold = grid.socs.get(grid.socs.len() / 2).copied();
-                Some(validate_map(&mut m, &qs, kind, c, job.settings.comm_step_s, hold)?)
+                vals.push(validate_map(
+                    &mut m,
+                    &qs,
+                    kind,
+                    c,
+                    job.settings.comm_step_s,
+                    hold,
+                    drain,
+                )?);
             }
-            None => None,
-        };
+        }
+        let (fit, coverage) = worst(&vals);
+        let validated = !vals.is_empty();
         let sim_s: f64 = results.iter().map(|r| r.simulated_s).sum();
         let unsettled: usize = results.iter().map(|r| r.unsettled.len()).sum();
         let beyond: usize = results.iter().map(|r| r.unsettled_beyond_limit.len()).sum();
@@ -329,8 +413,16 @@ fn generate_map(
             wall_s: t_round.elapsed().as_secs_f64(),
             chains_from_journal: from_journal,
             chains_total: results.len(),
-            fit_percent: val.as_ref().map(|v| v.fit_percent),
-            coverage: val.as_ref().map(|v| v.coverage),
+            fit_percent: fit.filter(|_| validated),
+            coverage: validated.then_some(coverage),
+            validations: vals
+                .iter()
+                .map(|v| LevelFit {
+                    soc_hold: v.soc_hold,
+                    fit_percent: v.fit_percent.is_finite().then_some(v.fit_percent),
+                    coverage: v.coverage,
+                })
+                .collect(),
         });
         if unsettled > 0 {
             observer.note(&format!(
@@ -348,15 +440,14 @@ fn generate_map(
             first_round_results = results.clone();
         }
         all_results = results;
-        let fit = val.as_ref().map(|v| v.fit_percent);
-        let coverage = val.as_ref().map_or(0.0, |v| v.coverage);
         // the best round so far, as (fit, coverage)
-        let prev = best
-            .as_ref()
-            .and_then(|b| b.1.as_ref().map(|v| (v.fit_percent, v.coverage)));
+        let prev = best.as_ref().and_then(|b| {
+            let (f, c) = worst(&b.1);
+            f.map(|f| (f, c))
+        });
         let improves = |gain: f64| round_improves(fit, coverage, prev, gain);
         if improves(0.0) {
-            best = Some((qs, val, round, grid.clone(), all_results.clone()));
+            best = Some((qs, vals, round, grid.clone(), all_results.clone()));
         } else if let Some((pf, _)) = prev {
             observer.note(&format!(
                 "{kind}: round {round} fits worse ({} % over {:.1} % of the cycle) than round {} ({pf:.1} %); keeping round {}'s map",
@@ -367,15 +458,31 @@ fn generate_map(
             ));
         }
         let prev_fit = prev.map(|p| p.0);
-        let Some(fit) = fit else { break };
-        if fit >= job.settings.fit_lim_percent {
+        if !validated {
             break;
         }
+        let Some(fit) = fit else { break };
+        let fit_ok = fit >= job.settings.fit_lim_percent;
+        let cov_ok = coverage >= cov_lim;
+        if fit_ok && cov_ok {
+            break;
+        }
+        let why = match (fit_ok, cov_ok) {
+            (false, false) => format!(
+                "fit {fit:.1} % < fit_lim {} % and coverage {:.1} % < coverage_lim {} %",
+                job.settings.fit_lim_percent,
+                100.0 * coverage,
+                job.settings.coverage_lim_percent
+            ),
+            (false, true) => format!("fit {fit:.1} % < fit_lim {} %", job.settings.fit_lim_percent),
+            _ => format!(
+                "coverage {:.1} % < coverage_lim {} % (fit {fit:.1} %)",
+                100.0 * coverage,
+                job.settings.coverage_lim_percent
+            ),
+        };
         if round >= job.settings.max_refinements {
-            observer.note(&format!(
-                "{kind}: fit {fit:.1} % is below fit_lim {} % after {round} refinement(s) (max_refinements)",
-                job.settings.fit_lim_percent
-            ));
+            observer.note(&format!("{kind}: {why} after {round} refinement(s) (max_refinements)"));
             break;
         }
         if let Some(p) = prev_fit {
@@ -388,16 +495,13 @@ fn generate_map(
                 break;
             }
         }
-        observer.note(&format!(
-            "{kind}: fit {fit:.1} % < fit_lim {} %: halving the grid steps",
-            job.settings.fit_lim_percent
-        ));
+        observer.note(&format!("{kind}: {why}: halving the grid steps"));
         let fine = grid.halved();
         prior = Some(priors_for(&grid, &fine, &all_results));
         grid = fine;
         round += 1;
     }
-    let (qs, val, selected_round, sel_grid, sel_results) =
+    let (qs, vals, selected_round, sel_grid, sel_results) =
         best.ok_or_else(|| Error::Other("no map produced".to_string()))?;
     let wall_s = t_start.elapsed().as_secs_f64();
     let slowest = first_round_results.iter().map(|r| r.max_settle_s).fold(0.0, f64::max);
@@ -428,8 +532,12 @@ fn generate_map(
         .map(|p| unsettled_point(&sel_grid, p))
         .collect();
     let mut fit_percent = BTreeMap::new();
-    if let Some(v) = &val {
-        fit_percent.insert(v.output.clone(), v.fit_percent);
+    let mut coverage = BTreeMap::new();
+    for v in &vals {
+        if v.fit_percent.is_finite() {
+            fit_percent.insert(fit_key(v), v.fit_percent);
+        }
+        coverage.insert(fit_key(v), v.coverage);
     }
     let selected = rounds.get(selected_round).cloned();
     let report = MapReport {
@@ -443,7 +551,9 @@ fn generate_map(
         simulated_s: rounds.iter().map(|r| r.simulated_s).sum(),
         wall_s,
         fit_percent,
+        coverage,
         fit_lim_percent: job.settings.fit_lim_percent,
+        coverage_lim_percent: job.settings.coverage_lim_percent,
         refinement_rounds: round,
         selected_round,
         rounds,
@@ -453,7 +563,7 @@ fn generate_map(
         detector_savings_ratio: ratio,
         cache_key: key.to_string(),
     };
-    Ok((qs, val, report))
+    Ok((qs, vals, report))
 }
 
 /// Whether a round with `fit` [%] over `coverage` [fraction of the cycle] beats the best
@@ -656,46 +766,61 @@ fn assemble(job: &Job<'_>, grid: &MapGrid, results: &[ChainResult]) -> Result<Qu
     let forces: Vec<f64> = (0..grid.force_count()).map(|j| grid.force(j)).collect();
     let gear_axis = Axis::discrete(names::GEAR, "-", gears)?;
     let speed_axis = Axis::new(names::SPEED, "m/s", speeds, false)?;
-    let mut axes = vec![
-        gear_axis.clone(),
-        speed_axis.clone(),
-        Axis::new(names::FORCE, "N", forces, false)?,
-    ];
-    let (kind_name, output) = match grid.kind {
-        MapKind::Ice => (names::F_ICE, OutputInfo::new(names::MDOT_F, "kg/s")),
-        MapKind::Em => {
-            axes.push(Axis::new(names::SOC, "-", grid.socs.clone(), false)?);
-            (names::F_EM, OutputInfo::new(names::DSOC_DT, "1/s"))
-        }
+    let soc_axis = || Axis::new(names::SOC, "-", grid.socs.clone(), false);
+    let (kind_name, axes, output) = match grid.kind {
+        MapKind::Ice => (
+            names::F_ICE,
+            vec![
+                gear_axis.clone(),
+                speed_axis.clone(),
+                Axis::new(names::FORCE, "N", forces, false)?,
+            ],
+            OutputInfo::new(names::MDOT_F, "kg/s"),
+        ),
+        MapKind::Em => (
+            names::F_EM,
+            vec![
+                gear_axis.clone(),
+                speed_axis.clone(),
+                Axis::new(names::FORCE, "N", forces, false)?,
+                soc_axis()?,
+            ],
+            OutputInfo::new(names::DSOC_DT, "1/s"),
+        ),
+        // One force (0 N): the point number is the (gear, v_w, soc) number.
+        MapKind::Aux => (
+            names::F_AUX,
+            vec![gear_axis.clone(), speed_axis.clone(), soc_axis()?],
+            OutputInfo::new(names::DSOC_DT, "1/s"),
+        ),
     };
     let map = GridMap::from_output_arrays(Grid::new(axes)?, vec![output], &[values])?;
-    // Limits per (gear, speed): the force range every soc level's chain reached.
-    let ng = grid.gears.len();
-    let nv = grid.speed_count;
-    let mut lo = vec![f64::NEG_INFINITY; ng * nv];
-    let mut hi = vec![f64::INFINITY; ng * nv];
-    for r in results {
-        for (v, range) in r.ranges.iter().enumerate() {
-            let k = r.chain.gear_index * nv + v;
-            match range {
-                Some((a, b)) => {
-                    lo[k] = lo[k].max(grid.force(*a));
-                    hi[k] = hi[k].min(grid.force(*b));
-                }
-                None => {
-                    lo[k] = f64::NAN;
-                    hi[k] = f64::NAN;
+    // Limits as measured: per (gear, speed) and, for f_EM, per soc level, each the
+    // force range its own chain accepted. A speed a chain could not hold is NaN for
+    // that chain only; nothing is intersected across soc levels.
+    let limits = if grid.kind == MapKind::Aux {
+        None
+    } else {
+        let (ng, nv, ns) = (grid.gears.len(), grid.speed_count, grid.soc_count());
+        let mut lo = vec![f64::NAN; ng * nv * ns];
+        let mut hi = vec![f64::NAN; ng * nv * ns];
+        for r in results {
+            for (v, range) in r.ranges.iter().enumerate() {
+                let k = (r.chain.gear_index * nv + v) * ns + r.chain.soc_index;
+                if let Some((a, b)) = range {
+                    lo[k] = grid.force(*a);
+                    hi[k] = grid.force(*b);
                 }
             }
         }
-    }
-    for k in 0..ng * nv {
-        if !(lo[k].is_finite() && hi[k].is_finite() && lo[k] <= hi[k]) {
-            lo[k] = f64::NAN;
-            hi[k] = f64::NAN;
-        }
-    }
-    let limits = ForceLimits::new(Grid::new(vec![gear_axis, speed_axis])?, names::FORCE, "N", lo, hi)?;
+        let leading = Grid::new(vec![gear_axis, speed_axis])?;
+        Some(match grid.kind {
+            MapKind::Em => {
+                ForceLimits::with_trailing(leading, Grid::new(vec![soc_axis()?])?, names::FORCE, "N", lo, hi)?
+            }
+            _ => ForceLimits::new(leading, names::FORCE, "N", lo, hi)?,
+        })
+    };
     let mut meta = MapMeta::new(kind_name, Some(job.factory.identity()), "simplify");
     meta.provenance.params = serde_json::json!({
         "speed_step_mps": grid.speed_step_mps,
@@ -705,11 +830,7 @@ fn assemble(job: &Job<'_>, grid: &MapGrid, results: &[ChainResult]) -> Result<Qu
         "comm_step_s": job.settings.comm_step_s,
         "point_time_cap_s": job.settings.point_time_cap_s,
     });
-    Ok(QuasiStaticMap {
-        meta,
-        map,
-        limits: Some(limits),
-    })
+    Ok(QuasiStaticMap { meta, map, limits })
 }
 
 #[cfg(test)]

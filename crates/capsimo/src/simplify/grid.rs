@@ -14,6 +14,11 @@ pub enum MapKind {
     Ice,
     /// f_EM(γ, v_w, F_EM, soc) → d soc/dt, machine alone, brakes off for negative loads (eq. 9).
     Em,
+    /// f_aux(γ, v_w, soc) → d soc/dt with no traction from the machine: the
+    /// machine disabled, the engine holding the speed at F_w = 0, soc held at each
+    /// level: the auxiliaries and the idle machine's drain (the soc_a of eq. 24–25).
+    /// Its grid has the single force 0 N.
+    Aux,
 }
 
 impl MapKind {
@@ -22,6 +27,7 @@ impl MapKind {
         match self {
             MapKind::Ice => "f_ice",
             MapKind::Em => "f_em",
+            MapKind::Aux => "f_aux",
         }
     }
 }
@@ -104,7 +110,7 @@ impl MapGrid {
         }
         let socs = match kind {
             MapKind::Ice => Vec::new(),
-            MapKind::Em => {
+            MapKind::Em | MapKind::Aux => {
                 if !s.soc_levels.is_empty() {
                     s.soc_levels.clone()
                 } else {
@@ -123,7 +129,7 @@ impl MapGrid {
                 }
             }
         };
-        if kind == MapKind::Em {
+        if kind != MapKind::Ice {
             if socs.len() < 2 {
                 return Err(bad(
                     "soc_levels",
@@ -143,7 +149,12 @@ impl MapGrid {
             speed_step_mps: s.speed_step_mps,
             speed_count: (s.speed_max_mps / s.speed_step_mps + 1e-9).floor() as usize + 1,
             force_step_n: s.force_step_n,
-            force_half_count: (s.force_max_n / s.force_step_n + 1e-9).floor() as usize,
+            // f_aux is measured at F_w = 0 only
+            force_half_count: if kind == MapKind::Aux {
+                0
+            } else {
+                (s.force_max_n / s.force_step_n + 1e-9).floor() as usize
+            },
             socs,
             tol_speed_step_mps: s.speed_step_mps,
             tol_force_step_n: s.force_step_n,

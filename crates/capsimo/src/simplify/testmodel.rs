@@ -41,6 +41,14 @@ pub struct ToyParams {
     /// Internal Euler step [s].
     pub inner_step_s: f64,
     pub soc_initial: f64,
+    /// Accessory power drawn from the battery whatever drives the car [W]
+    /// (0: none, the toy's original behaviour).
+    pub aux_power_w: f64,
+    /// The battery's discharge power limit fading with soc: full power at and
+    /// above `.1`, none at `.0`, linear between (None: full power at every soc).
+    /// A soc level near `.0` then cannot hold the higher speeds on the machine
+    /// alone, as a real pack near its voltage limit.
+    pub discharge_soc_span: Option<(f64, f64)>,
     /// Make fuel_flow NaN while this gear is engaged (to test error handling).
     pub nan_in_gear: Option<u32>,
     /// Fingerprint salt so tests can make distinct identities.
@@ -71,6 +79,8 @@ impl Default for ToyParams {
             actuator_lag_s: 0.2,
             inner_step_s: 0.01,
             soc_initial: 0.5,
+            aux_power_w: 0.0,
+            discharge_soc_span: None,
             nan_in_gear: None,
             salt: 0,
         }
@@ -116,10 +126,27 @@ impl ToyParams {
             t
         }
     }
-    /// soc_dot for the EM alone delivering F at v [1/s].
+    /// EM motoring force limit at the wheels at `soc` [N]: [`ToyParams::em_force_max`]
+    /// within the discharge power the battery allows there (aux included).
+    pub fn em_motor_force_max(&self, gear: u32, v: f64, soc: f64) -> f64 {
+        let f = self.em_force_max(gear, v);
+        match self.discharge_soc_span {
+            Some((s0, s1)) if v.abs() > 1e-9 => {
+                let share = ((soc - s0) / (s1 - s0)).clamp(0.0, 1.0);
+                let p = (share * self.em_power_max_w - self.aux_power_w).max(0.0);
+                f.min(p / v.abs())
+            }
+            _ => f,
+        }
+    }
+    /// soc_dot for the EM alone delivering F at v [1/s] (the accessories included).
     pub fn soc_dot(&self, v: f64, f: f64, soc: f64) -> f64 {
         let p = f * v;
-        -(p + self.battery_loss_per_w * (1.0 + (0.6 - soc)) * p * p) / self.battery_energy_j
+        -(p + self.battery_loss_per_w * (1.0 + (0.6 - soc)) * p * p + self.aux_power_w) / self.battery_energy_j
+    }
+    /// soc_dot with the machine idle (accessories only) [1/s].
+    pub fn soc_dot_idle(&self) -> f64 {
+        -self.aux_power_w / self.battery_energy_j
     }
     fn default_gear(&self, v: f64) -> u32 {
         // Shift up when the engine would exceed 60 % of max speed.
@@ -225,7 +252,12 @@ impl ToyModel {
         let brk = brk_en >= 0.5;
         let f_ice_max = if ice { p.ice_force_max(gear, v) } else { 0.0 };
         let f_em_max = if em { p.em_force_max(gear, v) } else { 0.0 };
-        let f_max = f_ice_max + f_em_max;
+        let f_em_motor = if em {
+            p.em_motor_force_max(gear, v, self.s.soc)
+        } else {
+            0.0
+        };
+        let f_max = f_ice_max + f_em_motor;
         let f_min = -(f_em_max + if brk { p.brake_max_n } else { 0.0 });
         // PI driver on the speed error, with anti-windup by conditional integration.
         let e = v_ref - v;
@@ -246,7 +278,11 @@ impl ToyModel {
             (0.0, f_w.max(-f_em_max))
         };
         self.s.fuel = if ice { p.fuel(gear, v, f_ice) } else { 0.0 };
-        self.s.soc_dot = if em { p.soc_dot(v, f_em, self.s.soc) } else { 0.0 };
+        self.s.soc_dot = if em {
+            p.soc_dot(v, f_em, self.s.soc)
+        } else {
+            p.soc_dot_idle()
+        };
         self.s.soc += (self.s.soc_dot + nu) * h;
         self.s.v += a * h;
         // Brakes stop the car but do not drive it backwards.

@@ -12,27 +12,39 @@ use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 
-/// Fit of eq. 18 in percent: 100·(1 − ‖z̃ − z‖ / ‖z − z̄‖) over the samples
-/// where both signals are finite (uniform sampling, so the integrals are sums).
-/// Returns NaN when fewer than two samples are usable or z is constant.
+/// Fit of eq. 18 in percent: 100·(1 − ‖z̃ − z‖ / ‖z − z̄‖) over the whole
+/// cycle (uniform sampling, so the integrals are sums), with z̃ := z̄ at a
+/// sample the map cannot replay (NaN): such a sample is no better than the
+/// mean, so a map that replays nothing scores 0 %, and a fit cannot be bought
+/// by leaving the hard samples out. Samples where the dynamic signal itself is
+/// not finite are not part of the cycle's signal. Returns NaN when fewer than
+/// two samples are usable or z is constant.
 pub fn fit_percent(dynamic: &[f64], quasi_static: &[f64]) -> f64 {
-    let pairs = || {
-        dynamic
-            .iter()
-            .zip(quasi_static)
-            .filter(|(a, b)| a.is_finite() && b.is_finite())
-    };
+    let pairs = || dynamic.iter().zip(quasi_static).filter(|(a, _)| a.is_finite());
     let n = pairs().count();
     if n < 2 {
         return f64::NAN;
     }
     let mean = pairs().map(|(a, _)| a).sum::<f64>() / n as f64;
-    let err: f64 = pairs().map(|(a, b)| (b - a) * (b - a)).sum();
+    let err: f64 = pairs()
+        .map(|(a, b)| {
+            let q = if b.is_finite() { *b } else { mean };
+            (q - a) * (q - a)
+        })
+        .sum();
     let var: f64 = pairs().map(|(a, _)| (a - mean) * (a - mean)).sum();
     if var <= 0.0 {
         return f64::NAN;
     }
     100.0 * (1.0 - (err / var).sqrt())
+}
+
+/// Share of the samples [0, 1] where the map replayed a value.
+pub fn coverage(quasi_static: &[f64]) -> f64 {
+    if quasi_static.is_empty() {
+        return 0.0;
+    }
+    quasi_static.iter().filter(|q| q.is_finite()).count() as f64 / quasi_static.len() as f64
 }
 
 /// The dynamic and quasi-static signals of one validation run (for Figure 7).
@@ -85,7 +97,11 @@ impl ValidationTrace {
 pub struct Validation {
     pub map: MapKind,
     pub output: String,
-    /// eq. 18 fit [%] (NaN if it could not be computed).
+    /// The soc level the run was held at (f_EM), or None.
+    #[serde(default)]
+    pub soc_hold: Option<f64>,
+    /// eq. 18 fit [%] over the whole cycle, z̃ := z̄ where the map cannot replay
+    /// (NaN if it could not be computed).
     pub fit_percent: f64,
     /// Share of cycle samples the map could replay [0, 1].
     pub coverage: f64,
@@ -103,7 +119,9 @@ pub struct Validation {
 /// For f_EM, soc is held at `soc_hold` by the disturbance ν (eq. 11, as
 /// during generation): an electric-only NEDC would otherwise drain the battery
 /// far below the mapped soc levels. The compared d soc/dt is the model's own,
-/// without ν.
+/// without ν. `drain` (f_aux) is replayed where the machine gives no force and
+/// f_EM has no value, as the optimizer does. The f_aux map itself is not
+/// validated on a cycle (it is an error to ask).
 pub fn validate_map(
     m: &mut BoundModel,
     map: &QuasiStaticMap,
@@ -111,20 +129,30 @@ pub fn validate_map(
     cycle: &DriveCycle,
     dt_s: f64,
     soc_hold: Option<f64>,
+    drain: Option<&QuasiStaticMap>,
 ) -> Result<Validation> {
-    let run = run_single_source(m, kind, cycle, dt_s, soc_hold)?;
-    let n = run.time_s.len();
-    let output = map.map.outputs().first().map(|o| o.name.clone()).unwrap_or_default();
     // The replay goes through the same quasi-static model the optimizer uses.
     let model = match kind {
         MapKind::Ice => Replay::Ice(IceMap::new(map)?),
-        MapKind::Em => Replay::Em(EmMap::new(map)?),
+        MapKind::Em => Replay::Em(EmMap::with_drain(map, drain)?),
+        MapKind::Aux => {
+            return Err(Error::Other(
+                "the no-traction drain f_aux is not validated on a cycle".to_string(),
+            ))
+        }
     };
+    let hold_applied = soc_hold.filter(|_| m.has(Role::Soc) && m.has(Role::SocDot) && m.has(Role::SocDisturbance));
+    let run = run_single_source(m, kind, cycle, dt_s, soc_hold)?;
+    let n = run.time_s.len();
+    let output = map.map.outputs().first().map(|o| o.name.clone()).unwrap_or_default();
     let mut clamped = 0;
     let mut quasi_static = Vec::with_capacity(n);
     for i in 0..n {
         // A car at rest may read a hair below 0 m/s; the map starts at 0.
-        let (g, v, f, soc) = (run.gear[i], run.v_w_mps[i].max(0.0), run.f_w_n[i], run.soc[i]);
+        // soc held at a level is replayed at the level: the hold keeps the model's soc within
+        // ~1e-4 of it, and at a window edge the small excursions would leave the map.
+        let soc = hold_applied.unwrap_or(run.soc[i]);
+        let (g, v, f) = (run.gear[i], run.v_w_mps[i].max(0.0), run.f_w_n[i]);
         let gear = if g >= 0.0 { g as u32 } else { u32::MAX };
         // Quasi-static replay (eq. 4, 6): the source takes F_w within its limits,
         // the brakes (or the transient) the rest.
@@ -137,7 +165,6 @@ pub fn validate_map(
         }
         quasi_static.push(model.value(gear, v, f_src, soc));
     }
-    let used = quasi_static.iter().filter(|q| q.is_finite()).count();
     let trace = ValidationTrace {
         map: kind,
         output: output.clone(),
@@ -152,11 +179,23 @@ pub fn validate_map(
     Ok(Validation {
         map: kind,
         output,
+        soc_hold: hold_applied,
         fit_percent: fit_percent(&trace.dynamic, &trace.quasi_static),
-        coverage: if n > 0 { used as f64 / n as f64 } else { 0.0 },
+        coverage: coverage(&trace.quasi_static),
         clamped_samples: clamped,
         trace,
     })
+}
+
+impl Validation {
+    /// A name for files and figures: the map, with the soc it was held at
+    /// (`f_ice`, `f_em-soc0.40`).
+    pub fn label(&self) -> String {
+        match self.soc_hold {
+            Some(s) => format!("{}-soc{s:.2}", self.map.name()),
+            None => self.map.name().to_string(),
+        }
+    }
 }
 
 /// The quasi-static model of one map, as the optimizer sees it.
@@ -206,7 +245,7 @@ fn run_single_source(
         ));
     }
     let (ice, em) = match kind {
-        MapKind::Ice => (1.0, 0.0),
+        MapKind::Ice | MapKind::Aux => (1.0, 0.0),
         MapKind::Em => (0.0, 1.0),
     };
     m.reset()?;
@@ -244,7 +283,7 @@ fn run_single_source(
         r.soc.push(if m.has(Role::Soc) { m.get(Role::Soc)? } else { f64::NAN });
         r.y.push(match kind {
             MapKind::Ice => m.get(Role::FuelFlow)?,
-            MapKind::Em => m.get(Role::SocDot)?,
+            MapKind::Em | MapKind::Aux => m.get(Role::SocDot)?,
         });
     }
     Ok(r)
@@ -261,10 +300,18 @@ mod tests {
         let mean = z.iter().sum::<f64>() / z.len() as f64;
         let flat = vec![mean; z.len()];
         assert!(fit_percent(&z, &flat).abs() < 1e-9);
-        // NaN samples are left out, not counted as errors
+        // A sample the map cannot replay counts as the mean (z̃ := z̄), not as left out:
+        // a map that replays nothing scores 0 %, one that replays part of the cycle
+        // exactly scores less than 100 %.
+        let nothing = vec![f64::NAN; z.len()];
+        assert!(fit_percent(&z, &nothing).abs() < 1e-9);
         let mut q = z.clone();
         q[3] = f64::NAN;
-        assert!((fit_percent(&z, &q) - 100.0).abs() < 1e-12);
+        let f = fit_percent(&z, &q);
+        let expect = 100.0 * (1.0 - ((z[3] - mean).powi(2) / z.iter().map(|a| (a - mean).powi(2)).sum::<f64>()).sqrt());
+        assert!((f - expect).abs() < 1e-9 && f < 100.0, "{f} vs {expect}");
+        assert_eq!(coverage(&q), (z.len() - 1) as f64 / z.len() as f64);
+        assert_eq!(coverage(&nothing), 0.0);
         assert!(fit_percent(&[1.0, 1.0], &[1.0, 1.0]).is_nan());
     }
 }
