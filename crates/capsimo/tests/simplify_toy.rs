@@ -248,3 +248,52 @@ fn a_low_fit_halves_the_grid_and_simulates_only_new_points() {
         }
     }
 }
+
+/// A map that cannot replay part of the cycle (the cycle reaches 16 m/s, the
+/// grid ends at 12 m/s) is scored over the whole cycle (a sample it cannot
+/// replay counts as the mean, eq. 18 with z̃ := z̄), its coverage is reported
+/// beside the fit, and it is refined: the fit over the replayed samples alone
+/// would have passed fit_lim.
+#[test]
+fn a_map_that_misses_part_of_the_cycle_is_scored_over_the_whole_cycle_and_refined() {
+    let mut s = settings(2, vec![1, 2, 3, 4, 5]);
+    s.speed_max_mps = 12.0;
+    s.max_refinements = 1;
+    let out = run(&s, Some(&cycle()));
+    let em = out
+        .report
+        .maps
+        .iter()
+        .find(|r| r.map == capsimo::simplify::MapKind::Em)
+        .unwrap();
+    let r0 = &em.rounds[0];
+    let (fit, cov) = (r0.fit_percent.unwrap(), r0.coverage.unwrap());
+    assert!(cov < 0.95, "coverage {cov}");
+    // Over the replayed samples only, the toy's f_EM fits far better than fit_lim.
+    let v = out
+        .validations
+        .iter()
+        .find(|v| v.map == capsimo::simplify::MapKind::Em)
+        .unwrap();
+    let kept: Vec<(f64, f64)> = v
+        .trace
+        .dynamic
+        .iter()
+        .zip(&v.trace.quasi_static)
+        .filter(|(_, q)| q.is_finite())
+        .map(|(a, b)| (*a, *b))
+        .collect();
+    let (d, q): (Vec<f64>, Vec<f64>) = kept.into_iter().unzip();
+    let fit_replayed_only = capsimo::simplify::fit_percent(&d, &q);
+    assert!(fit_replayed_only > s.fit_lim_percent, "{fit_replayed_only}");
+    assert!(
+        fit < fit_replayed_only,
+        "whole-cycle fit {fit} vs replayed-only {fit_replayed_only}"
+    );
+    assert_eq!(
+        em.rounds.len(),
+        2,
+        "a round with coverage {cov} and fit {fit} must be refined"
+    );
+    assert!(em.coverage.values().all(|c| *c < 0.95), "{:?}", em.coverage);
+}

@@ -115,6 +115,24 @@ pub fn brute_force_slice(
     let counts: Vec<usize> = (0..whole.len()).map(|k| whole.controls_n(k).len()).collect();
     let first = pick_slice(stages, &counts)
         .ok_or_else(|| Error::Other(format!("no {SLICE_STAGES} consecutive moving stages to check on")))?;
+    brute_force_slice_at(stages, fuel, em, optimum, soc_window, first)
+}
+
+/// As [`brute_force_slice`], on the slice starting at stage `first`.
+pub fn brute_force_slice_at(
+    stages: &[Stage],
+    fuel: &dyn FuelMap,
+    em: &dyn SocMap,
+    optimum: &Optimum,
+    soc_window: (f64, f64),
+    first: usize,
+) -> Result<BruteForceCheck> {
+    if first + SLICE_STAGES > stages.len() {
+        return Err(Error::Other(format!(
+            "a slice of {SLICE_STAGES} stages from stage {first} does not fit in {} stages",
+            stages.len()
+        )));
+    }
     let slice = stages[first..first + SLICE_STAGES].to_vec();
     let soc0 = optimum.run.soc.get(first).copied().unwrap_or(f64::NAN);
     let lambda = optimum.dj_dsoc0_kg.map_or(0.0, |d| -d).max(0.0);

@@ -277,3 +277,87 @@ fn kernel_fill_uses_the_table_and_matches_point_by_point() {
     }
     assert!(fin > 0, "{nan} NaN, {fin} finite");
 }
+
+/// The model's own controller recomputed on the quasi-static model must give
+/// what the controller burnt, when the "dynamic" run is itself the quasi-static
+/// model driven by a known rule: pure electric below 400 N, the engine with
+/// 200 N of machine assist above, full regeneration. Recovering the split from
+/// soc alone leaves F_EM a round-off short of F_w in the electric stages, and
+/// an f_ICE that is finite at F = 0 then charges its idle flow there (on NEDC
+/// that was 92 g of the 6.42 against 5.345 l/100 km); the stages where the
+/// dynamic engine burnt nothing are electric instead.
+#[test]
+fn own_controller_recomputed_on_the_quasi_static_model_burns_what_it_burnt() {
+    let fuel = QuadraticFuel {
+        idle_kg_s: 3e-4,
+        ..FUEL
+    };
+    let f_w: Vec<f64> = (0..30)
+        .map(|k| [150.0, 380.0, 1200.0, 900.0, -700.0, 250.0, 1500.0, -400.0, 333.3, 720.0][k % 10] + k as f64)
+        .collect();
+    let v = 12.0;
+    let rule = |f: f64| -> f64 {
+        if f <= 400.0 {
+            f.max(-BATT.f_max_n)
+        } else {
+            200.0
+        }
+    };
+    // The "dynamic" run: the rule on the quasi-static model, recorded twice per
+    // stage so that the trace is constant within each 1 s stage.
+    let (mut t, mut vs, mut fs, mut gear, mut fl, mut soc) = (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let mut s = 0.5;
+    let mut dyn_fuel = 0.0;
+    for (k, &f) in f_w.iter().enumerate() {
+        let u = rule(f);
+        let f_ice = (f - u).max(0.0);
+        let m = if f_ice > 0.0 { fuel.fuel_kg_s(1, v, f_ice) } else { 0.0 };
+        let s_next = s - u * v / BATT.energy_j;
+        for (dt, x) in [(1e-6, s), (1.0 - 1e-6, s_next)] {
+            t.push(k as f64 + dt);
+            vs.push(v);
+            fs.push(f);
+            gear.push(1);
+            fl.push(m);
+            soc.push(x);
+        }
+        dyn_fuel += m;
+        s = s_next;
+    }
+    let trace = Trace {
+        name: "rule".into(),
+        time_s: t,
+        v_w_mps: vs,
+        f_w_n: fs,
+        gear,
+        fuel_kg_s: Some(fl),
+        soc: Some(soc),
+    };
+    let stages: Vec<Stage> = f_w
+        .iter()
+        .enumerate()
+        .map(|(k, &f)| Stage {
+            t_s: k as f64,
+            dt_s: 1.0,
+            v_mps: v,
+            f_w_n: f,
+            gear: 1,
+        })
+        .collect();
+    let setup = setup(201, 101, FinalSoc::Exact { soc_f: 0.5 });
+    let rb = checks::rule_based_check(&stages, &fuel, &BATT, &setup, &trace).unwrap();
+    assert!(
+        (rb.run.fuel_kg - dyn_fuel).abs() <= 1e-5 * dyn_fuel,
+        "quasi-static {} kg vs the rule's own {dyn_fuel} kg",
+        rb.run.fuel_kg
+    );
+    assert!((rb.dynamic_fuel_kg - dyn_fuel).abs() <= 1e-5 * dyn_fuel);
+    assert!((rb.run.soc_final() - s).abs() < 1e-6, "{} vs {s}", rb.run.soc_final());
+    let only_qs = rb
+        .classes
+        .iter()
+        .find(|c| c.name.contains("quasi-static model only"))
+        .unwrap();
+    assert_eq!(only_qs.stages, 0, "{:?}", rb.classes);
+    assert!(rb.electric_stages >= 9, "{}", rb.electric_stages);
+}

@@ -530,10 +530,58 @@ mod tests {
         assert_eq!(ice.ice_force_limits_n(1, 0.5), Some((0.0, 1000.0)));
         // Inside the map nothing is borrowed.
         assert!((ice.fuel_kg_s(1, 2.5, 500.0) - 1e-4 * 1.5 * 2.5).abs() < 1e-15);
-        // Beyond the launch speed a hole stays a hole, and so does a force beyond the map.
+        // Beyond the launch line a hole stays a hole, and so does a force beyond the map.
         assert!(ice.fuel_kg_s(1, 0.5, 1500.0).is_nan());
         assert!(ice.fuel_kg_s(2, 2.5, 500.0).is_nan());
         // Idle: the slowest speed with a point at F = 0 (2 m/s here: 0 and 1 m/s are holes).
         assert_eq!(ice.idle_fuel_kg_s(), Some(1e-4 * 2.0));
+    }
+
+    /// The launch rule is tied to the map: per gear, below the lowest speed line the
+    /// map defines, the engine runs as on that line (the clutch slipping at idle), at
+    /// any speed that line lies at (no 3 m/s constant), never blended with the
+    /// undefined speeds below it; with the rule off such points are outside f_ICE.
+    #[test]
+    fn launch_is_per_gear_at_the_lowest_defined_line_and_can_be_switched_off() {
+        // Gear 1 defined from 2 m/s, gear 3 only from 5 m/s (its engine idles at 5 m/s);
+        // ṁ = 1e-4·(1 + F/1000)·v + 2e-5·g.
+        let g = Grid::new(vec![
+            Axis::discrete("gear", "-", vec![1.0, 3.0]).unwrap(),
+            Axis::regular("v_w", "m/s", 0.0, 1.0, 8).unwrap(),
+            Axis::regular("f_w", "N", 0.0, 500.0, 3).unwrap(),
+        ])
+        .unwrap();
+        let truth = |gear: f64, v: f64, f: f64| 1e-4 * (1.0 + f / 1000.0) * v + 2e-5 * gear;
+        let mut m = GridMap::new(g, vec![OutputInfo::new("mdot_f", "kg/s")]).unwrap();
+        for (gi, gear) in [(0usize, 1.0), (1, 3.0)] {
+            let first = if gear == 1.0 { 2 } else { 5 };
+            for iv in first..8 {
+                for jf in 0..3 {
+                    m.set(0, &[gi, iv, jf], truth(gear, iv as f64, 500.0 * jf as f64))
+                        .unwrap();
+                }
+            }
+        }
+        let q = QuasiStaticMap::with_region_limits(MapMeta::new("f_ice", None, "test"), m, 2).unwrap();
+        let ice = IceMap::new(&q).unwrap();
+        assert_eq!(ice.launch_speed_mps(1), Some(2.0));
+        assert_eq!(ice.launch_speed_mps(3), Some(5.0));
+        for v in [0.0, 0.3, 1.0, 1.99] {
+            assert_eq!(ice.fuel_kg_s(1, v, 700.0), truth(1.0, 2.0, 700.0), "gear 1 at {v} m/s");
+        }
+        // gear 3 launches below 5 m/s, above the old 3 m/s constant too
+        for v in [0.5, 2.9, 3.5, 4.0, 4.99] {
+            let y = ice.fuel_kg_s(3, v, 300.0);
+            assert!((y - truth(3.0, 5.0, 300.0)).abs() < 1e-18, "gear 3 at {v} m/s: {y}");
+            assert_eq!(ice.ice_force_limits_n(3, v), Some((0.0, 1000.0)));
+        }
+        // above the launch line the map is read as it is
+        assert!((ice.fuel_kg_s(3, 5.5, 300.0) - truth(3.0, 5.5, 300.0)).abs() < 1e-18);
+        // off (a map from elsewhere, optimize.launch_clutch_slip = false): outside below the line
+        let off = IceMap::with_launch(&q, false).unwrap();
+        assert!(off.fuel_kg_s(3, 4.0, 300.0).is_nan());
+        assert_eq!(off.ice_force_limits_n(3, 4.0), None);
+        assert_eq!(off.launch_speed_mps(3), None);
+        assert!((off.fuel_kg_s(3, 5.5, 300.0) - truth(3.0, 5.5, 300.0)).abs() < 1e-18);
     }
 }

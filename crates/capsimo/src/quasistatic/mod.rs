@@ -1104,4 +1104,80 @@ mod tests {
         // Idle at standstill is the map's F = 0 point at v = 0 in gear 1.
         assert_eq!(Drag.idle_fuel_kg_s(), Some(1e-4));
     }
+
+    /// Pure electric driving must not be lost to rounding: with an f_ICE whose
+    /// F = 0 value is large (the drag fuel of a running engine, the natural way to
+    /// tabulate an engine made elsewhere), a traction stage the machine can drive
+    /// alone costs no fuel at F_EM = F_w, whatever round-off lo + (hi − lo)·i/(n − 1)
+    /// makes of the grid's last point (for these F_w it lands 1e-13 N short of F_w).
+    #[test]
+    fn pure_electric_driving_is_an_exact_control_even_with_a_large_zero_force_fuel() {
+        let fuel = QuadraticFuel {
+            a_kg_per_j: 7e-8,
+            b_kg_s_per_w2: 0.0,
+            f_max_n: 2000.0,
+            idle_kg_s: 5e-4,
+        };
+        let em = LosslessBattery {
+            energy_j: 1e7,
+            f_max_n: 1000.0,
+        };
+        // F_w for which −1000 + (F_w + 1000)·40/40 < F_w in floating point.
+        let traction = [207.491, 496.348, 621.274, 175.088, 122.678, 446.214, 101.685, 456.31];
+        let e_ev: f64 = traction.iter().map(|f| f * 10.0).sum();
+        let mut st: Vec<Stage> = traction
+            .iter()
+            .map(|&f| Stage {
+                t_s: 0.0,
+                dt_s: 1.0,
+                v_mps: 10.0,
+                f_w_n: f,
+                gear: 1,
+            })
+            .collect();
+        // braking that can regenerate what the electric stages used, and more
+        for _ in 0..4 {
+            st.push(Stage {
+                t_s: 0.0,
+                dt_s: 1.0,
+                v_mps: 10.0,
+                f_w_n: -(e_ev / 10.0 / 4.0) * 1.5,
+                gear: 1,
+            });
+        }
+        for (k, s) in st.iter_mut().enumerate() {
+            s.t_s = k as f64;
+        }
+        let p = ParallelProblem::new(st.clone(), &fuel, &em, 41, 0.4, 0.6).unwrap();
+        for (k, s) in st.iter().enumerate() {
+            let u = p.controls_n(k);
+            assert!(u.contains(&0.0), "stage {k}: F_EM = 0 is not a control: {u:?}");
+            if s.f_w_n > 0.0 {
+                let i = u.iter().position(|&x| x == s.f_w_n);
+                let i = i.unwrap_or_else(|| panic!("stage {k}: F_EM = F_w = {} is not a control", s.f_w_n));
+                assert_eq!(p.fuel_kg(k)[i], 0.0, "stage {k}: pure electric burns fuel");
+            }
+        }
+        // The optimum drives every traction stage electrically and burns nothing.
+        let setup = crate::optimize::DpSetup {
+            soc_initial: 0.5,
+            soc_min: 0.4,
+            soc_max: 0.6,
+            soc_points: 2001,
+            control_points: 41,
+            final_soc: crate::optimize::FinalSoc::Exact { soc_f: 0.5 },
+            electric_driving: true,
+        };
+        let o = crate::optimize::optimize_parallel(&st, &fuel, &em, &setup).unwrap();
+        assert_eq!(o.run.fuel_kg, 0.0, "{:?}", o.run.fuel_kg_s);
+        assert!((o.run.soc_final() - 0.5).abs() < 1e-9);
+        // A policy that misses F_w by round-off only is pure electric too.
+        let nearly: Vec<f64> = o
+            .f_em_n
+            .iter()
+            .zip(&st)
+            .map(|(&u, s)| if s.f_w_n > 0.0 { s.f_w_n - 1e-13 } else { u })
+            .collect();
+        assert_eq!(simulate_parallel(&st, &fuel, &em, 0.5, &nearly).unwrap().fuel_kg, 0.0);
+    }
 }
