@@ -69,9 +69,11 @@ pub fn assumption_variants(stages: &[Stage], fuel: &dyn FuelMap, em: &dyn SocMap
         super::FinalSoc::Exact { soc_f } | super::FinalSoc::Penalty { soc_f, .. } => soc_f,
     };
     let centre = (0.5 * (setup.soc_initial + target)).clamp(setup.soc_min + 0.5 * half_w, setup.soc_max - 0.5 * half_w);
+    // The same soc step (half the points), so the DP's resolution does not change with the window.
     let narrow = DpSetup {
         soc_min: centre - 0.5 * half_w,
         soc_max: centre + 0.5 * half_w,
+        soc_points: (setup.soc_points.saturating_sub(1) / 2).max(2) + 1,
         ..*setup
     };
     let cases: [(&str, String, &dyn SocMap, DpSetup); 3] = [
