@@ -110,7 +110,8 @@ fn bench_interp(c: &mut Criterion) {
             })
         });
     }
-    let lq: Vec<[f64; 2]> = queries(&f_em, 7).iter().map(|q| [q[0], q[1]]).collect();
+    // f_EM's limits vary over (gear, v_w) and the soc after the load axis
+    let lq: Vec<[f64; 3]> = queries(&f_em, 7).iter().map(|q| [q[0], q[1], q[3]]).collect();
     g.bench_function("limits_at", |b| {
         b.iter(|| {
             let mut acc = 0.0;

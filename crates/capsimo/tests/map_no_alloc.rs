@@ -53,10 +53,12 @@ fn interpolation_and_detection_do_not_allocate() {
                 acc += out[1];
             }
             map.interp_into_clamped(&q, &mut out);
-            if let Some((lo, hi)) = limits.limits_at(&q[..2]) {
+            // f_EM's limits vary over (gear, v_w) and soc
+            let lq = [q[0], q[1], q[3]];
+            if let Some((lo, hi)) = limits.limits_at(&lq) {
                 acc += hi - lo;
             }
-            limits.limits_at_conservative(&q[..2]);
+            limits.limits_at_conservative(&lq);
             let e = em.soc_dot_per_s(q[0] as u32, q[1], q[2], q[3]);
             if e.is_finite() {
                 acc += e;

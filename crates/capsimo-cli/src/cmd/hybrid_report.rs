@@ -86,7 +86,8 @@ fn run_trace(r: &Run) -> SocTrace<'_> {
 pub fn figures_of(study: &Study, e: &Evaluated) -> Vec<FuelFigure> {
     let mut out = Vec::new();
     let Some(h) = &e.hybrid else {
-        out.push(figure(
+        let no_battery = "no traction battery: no final soc, nothing to charge-correct".to_string();
+        let mut f = figure(
             study,
             None,
             "own f_ICE on its own trace",
@@ -95,18 +96,32 @@ pub fn figures_of(study: &Study, e: &Evaluated) -> Vec<FuelFigure> {
             e.run.distance_m,
             None,
             None,
-        ));
-        if let Some(kg) = e.prepared.trace.fuel_kg() {
-            out.push(figure(
-                study,
-                None,
-                "dynamic run",
-                "dynamic",
-                kg,
-                e.prepared.trace.distance_m(),
-                None,
-                None,
-            ));
+        );
+        f.notes.push(no_battery.clone());
+        out.push(f);
+        match e.prepared.trace.fuel_kg() {
+            Some(kg) => {
+                let mut f = figure(
+                    study,
+                    None,
+                    "dynamic run",
+                    "dynamic",
+                    kg,
+                    e.prepared.trace.distance_m(),
+                    None,
+                    None,
+                );
+                f.notes.push(no_battery);
+                out.push(f);
+            }
+            None => {
+                // (a trace from elsewhere without a fuel_kg_s column)
+                if let Some(first) = out.first_mut() {
+                    first
+                        .notes
+                        .push("the trace records no fuel flow: no dynamic-run figure".to_string());
+                }
+            }
         }
         return out;
     };
@@ -156,6 +171,14 @@ pub fn figures_of(study: &Study, e: &Evaluated) -> Vec<FuelFigure> {
         out.push(f);
     }
     let t = &e.prepared.trace;
+    if t.fuel_kg().is_none() || t.soc.is_none() {
+        if let Some(first) = out.first_mut() {
+            first.notes.push(
+                "the trace records no fuel flow or no soc: the own controller's figures are not shown (its fuel means nothing without its soc)"
+                    .to_string(),
+            );
+        }
+    }
     if let (Some(kg), Some(soc)) = (t.fuel_kg(), &t.soc) {
         out.push(figure(
             study,
