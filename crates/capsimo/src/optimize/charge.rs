@@ -149,10 +149,20 @@ pub fn charge_correction(
             battery_energy_kwh,
         };
     }
-    let socs = regression_socs(setup, optimum.run.soc_final());
+    let target = match setup.final_soc {
+        FinalSoc::Exact { soc_f } | FinalSoc::Penalty { soc_f, .. } => soc_f,
+    };
+    let socs = regression_socs(setup, target);
     let mut fuel_kg = Vec::with_capacity(3);
     let mut failed = None;
     for &soc_f in &socs {
+        // the optimum itself, when it is the exact solve at this final soc
+        if let FinalSoc::Exact { soc_f: own } = setup.final_soc {
+            if own == soc_f {
+                fuel_kg.push(optimum.run.fuel_kg);
+                continue;
+            }
+        }
         let s = DpSetup {
             final_soc: FinalSoc::Exact { soc_f },
             ..*setup
