@@ -122,22 +122,27 @@ fn maps_match_the_analytic_steady_state_and_limits() {
                 } else {
                     p.em_force_max(*g, v)
                 };
-                let k = gi * grid.axes()[1].len() + vi;
-                let hi = lim.max()[k];
-                if max < p.road_n(v) {
-                    assert!(hi.is_nan() || hi <= max, "{kind} g{g} v{v}: {hi}");
-                    continue;
-                }
-                assert!(
-                    hi <= max + 1e-9 && hi > max - 2.0 * s.force_step_n,
-                    "{kind} g{g} v{v}: F_max {hi} vs {max}"
-                );
-                if kind == "f_em" {
-                    let lo = lim.min()[k];
+                // f_EM's limits are stored per soc level, f_ICE's per (gear, speed).
+                let ns = lim.trailing_len();
+                assert_eq!(ns, if kind == "f_em" { 3 } else { 1 }, "{kind}");
+                for si in 0..ns {
+                    let k = (gi * grid.axes()[1].len() + vi) * ns + si;
+                    let hi = lim.max()[k];
+                    if max < p.road_n(v) {
+                        assert!(hi.is_nan() || hi <= max, "{kind} g{g} v{v}: {hi}");
+                        continue;
+                    }
                     assert!(
-                        lo >= -max - 1e-9 && lo < -max + 2.0 * s.force_step_n,
-                        "{kind} g{g} v{v}: F_min {lo}"
+                        hi <= max + 1e-9 && hi > max - 2.0 * s.force_step_n,
+                        "{kind} g{g} v{v} soc #{si}: F_max {hi} vs {max}"
                     );
+                    if kind == "f_em" {
+                        let lo = lim.min()[k];
+                        assert!(
+                            lo >= -max - 1e-9 && lo < -max + 2.0 * s.force_step_n,
+                            "{kind} g{g} v{v} soc #{si}: F_min {lo}"
+                        );
+                    }
                 }
             }
         }
@@ -167,7 +172,10 @@ fn maps_do_not_depend_on_the_thread_count() {
 fn validation_fit_is_high_on_the_toy_model() {
     let out = run(&settings(2, Vec::new()), Some(&cycle()));
     assert_eq!(out.report.gears, vec![1, 2, 3, 4, 5]);
-    assert_eq!(out.validations.len(), 2);
+    // f_ICE once, f_EM at the lowest, middle and highest soc of the window.
+    assert_eq!(out.validations.len(), 4);
+    let holds: Vec<Option<f64>> = out.validations.iter().map(|v| v.soc_hold).collect();
+    assert_eq!(holds, vec![None, Some(0.4), Some(0.5), Some(0.6)]);
     for v in &out.validations {
         assert!(v.fit_percent >= 85.0, "{:?}: fit {} %", v.map, v.fit_percent);
         assert!(v.coverage > 0.9, "{:?}: coverage {}", v.map, v.coverage);
@@ -181,7 +189,13 @@ fn a_low_fit_halves_the_grid_and_simulates_only_new_points() {
     s.fit_lim_percent = 99.9;
     s.max_refinements = 1;
     let out = run(&s, Some(&cycle()));
-    for r in &out.report.maps {
+    // f_aux is not validated and so never refined.
+    for r in out
+        .report
+        .maps
+        .iter()
+        .filter(|r| r.map != capsimo::simplify::MapKind::Aux)
+    {
         assert_eq!(r.rounds.len(), 2, "{:?}", r.map);
         let (r0, r1) = (&r.rounds[0], &r.rounds[1]);
         assert_eq!(r1.speed_step_mps, r0.speed_step_mps / 2.0);
@@ -233,4 +247,53 @@ fn a_low_fit_halves_the_grid_and_simulates_only_new_points() {
             assert_eq!(f.map.interp(0, &x).map(f64::to_bits), Some(a.to_bits()), "{kind} {x:?}");
         }
     }
+}
+
+/// A map that cannot replay part of the cycle (the cycle reaches 16 m/s, the
+/// grid ends at 12 m/s) is scored over the whole cycle (a sample it cannot
+/// replay counts as the mean, eq. 18 with z̃ := z̄), its coverage is reported
+/// beside the fit, and it is refined: the fit over the replayed samples alone
+/// would have passed fit_lim.
+#[test]
+fn a_map_that_misses_part_of_the_cycle_is_scored_over_the_whole_cycle_and_refined() {
+    let mut s = settings(2, vec![1, 2, 3, 4, 5]);
+    s.speed_max_mps = 12.0;
+    s.max_refinements = 1;
+    let out = run(&s, Some(&cycle()));
+    let em = out
+        .report
+        .maps
+        .iter()
+        .find(|r| r.map == capsimo::simplify::MapKind::Em)
+        .unwrap();
+    let r0 = &em.rounds[0];
+    let (fit, cov) = (r0.fit_percent.unwrap(), r0.coverage.unwrap());
+    assert!(cov < 0.95, "coverage {cov}");
+    // Over the replayed samples only, the toy's f_EM fits far better than fit_lim.
+    let v = out
+        .validations
+        .iter()
+        .find(|v| v.map == capsimo::simplify::MapKind::Em)
+        .unwrap();
+    let kept: Vec<(f64, f64)> = v
+        .trace
+        .dynamic
+        .iter()
+        .zip(&v.trace.quasi_static)
+        .filter(|(_, q)| q.is_finite())
+        .map(|(a, b)| (*a, *b))
+        .collect();
+    let (d, q): (Vec<f64>, Vec<f64>) = kept.into_iter().unzip();
+    let fit_replayed_only = capsimo::simplify::fit_percent(&d, &q);
+    assert!(fit_replayed_only > s.fit_lim_percent, "{fit_replayed_only}");
+    assert!(
+        fit < fit_replayed_only,
+        "whole-cycle fit {fit} vs replayed-only {fit_replayed_only}"
+    );
+    assert_eq!(
+        em.rounds.len(),
+        2,
+        "a round with coverage {cov} and fit {fit} must be refined"
+    );
+    assert!(em.coverage.values().all(|c| *c < 0.95), "{:?}", em.coverage);
 }
