@@ -1,5 +1,5 @@
 //! The real DP problem of the default study (paper Example 1): the built-in
-//! parallel HEV's f_ICE and f_EM at the paper's default grid, its own trace over
+//! parallel HEV's f_ICE, f_EM and f_aux (the no-traction drain) at the paper's default grid, its own trace over
 //! NEDC, 401 soc points × 201 EM forces × 1180 stages, exact final soc
 //! (boundary lines, then the last stage moved onto soc_f), tables filled from
 //! the maps (real map lookups per stage). What is timed is
@@ -65,7 +65,12 @@ fn bench(c: &mut Criterion) {
     let trace = trace_from_run(&run, "parallel (own controller)").unwrap();
     let stages = stages_from_trace(&trace, study.optimize.dt_s).unwrap();
     let ice = IceMap::new(outcome.maps.require(names::F_ICE).unwrap()).unwrap();
-    let em = EmMap::new(outcome.maps.require(names::F_EM).unwrap()).unwrap();
+    // as `capsimo run` reads it: with the no-traction drain where f_EM has no value
+    let em = EmMap::with_drain(
+        outcome.maps.require(names::F_EM).unwrap(),
+        Some(outcome.maps.require(names::F_AUX).unwrap()),
+    )
+    .unwrap();
     let setup = DpSetup::from_settings(&study.optimize);
     let once = optimize_parallel(&stages, &ice, &em, &setup).unwrap();
     eprintln!(

@@ -28,6 +28,7 @@ pub(crate) use outln;
 pub mod check_model;
 pub mod cycles;
 pub mod fmu;
+pub mod hybrid_report;
 pub mod optimize;
 pub mod plan;
 pub mod run;

@@ -8,9 +8,10 @@ use std::path::Path;
 use super::{names, read_csv, read_json, read_mat, read_npz, CsvLayout, MapMeta, QuasiStaticMap};
 use crate::{Error, Result};
 
-/// Reads the map of `kind` (`f_ice`, `f_em`) from `path`: native `.json`,
-/// `.mat`, `.npz` or long-format `.csv` (axes gear, v_w, f_w [, soc]; the force
-/// limits then follow from the region), and checks it.
+/// Reads the map of `kind` (`f_ice`, `f_em`, `f_aux`) from `path`: native `.json`,
+/// `.mat`, `.npz` or long-format `.csv` (axes gear, v_w, f_w [, soc], or gear, v_w,
+/// soc for f_aux; the force limits of f_ice and f_em then follow from the region),
+/// and checks it.
 pub fn read_for_study(path: &Path, kind: &str) -> Result<QuasiStaticMap> {
     let ext = path
         .extension()
@@ -33,8 +34,13 @@ pub fn read_for_study(path: &Path, kind: &str) -> Result<QuasiStaticMap> {
                 discrete: vec![names::GEAR.to_string()],
             };
             let map = read_csv(path, &layout)?;
-            QuasiStaticMap::with_region_limits(MapMeta::new(kind, None, path.display().to_string()), map, 2)
-                .map_err(|e| perr(e.to_string()))?
+            let meta = MapMeta::new(kind, None, path.display().to_string());
+            if kind == names::F_AUX {
+                // (gear, v_w, soc): no load axis, no limits
+                QuasiStaticMap::new(meta, map)
+            } else {
+                QuasiStaticMap::with_region_limits(meta, map, 2).map_err(|e| perr(e.to_string()))?
+            }
         }
         _ => {
             return Err(perr(
@@ -51,3 +57,4 @@ pub fn read_for_study(path: &Path, kind: &str) -> Result<QuasiStaticMap> {
     q.check_plausible().map_err(|e| perr(e.to_string()))?;
     Ok(q)
 }
+

@@ -15,6 +15,11 @@ pub enum MapKind {
     Ice,
     /// f_EM(γ, v_w, F_EM, soc) → d soc/dt, machine alone, brakes off for negative loads (eq. 9).
     Em,
+    /// f_aux(γ, v_w, soc) → d soc/dt with no traction from the machine: the
+    /// machine disabled, the engine holding the speed at F_w = 0, soc held at each
+    /// level: the auxiliaries and the idle machine's drain (the soc_a of eq. 24–25).
+    /// Its grid has the single force 0 N.
+    Aux,
 }
 
 impl MapKind {
@@ -23,6 +28,7 @@ impl MapKind {
         match self {
             MapKind::Ice => "f_ice",
             MapKind::Em => "f_em",
+            MapKind::Aux => "f_aux",
         }
     }
 }
@@ -105,7 +111,7 @@ impl MapGrid {
         }
         let socs = match kind {
             MapKind::Ice => Vec::new(),
-            MapKind::Em => {
+            MapKind::Em | MapKind::Aux => {
                 if !s.soc_levels.is_empty() {
                     s.soc_levels.clone()
                 } else {
@@ -124,7 +130,7 @@ impl MapGrid {
                 }
             }
         };
-        if kind == MapKind::Em {
+        if kind != MapKind::Ice {
             if socs.len() < 2 {
                 return Err(bad(
                     "soc_levels",
@@ -140,7 +146,12 @@ impl MapGrid {
         }
         // Sizes in f64 first: an absurd step gives a huge number here, never a wrapped one.
         let speeds = (s.speed_max_mps / s.speed_step_mps + 1e-9).floor() + 1.0;
-        let half_forces = (s.force_max_n / s.force_step_n + 1e-9).floor();
+        // f_aux is measured at F_w = 0 only
+        let half_forces = if kind == MapKind::Aux {
+            0.0
+        } else {
+            (s.force_max_n / s.force_step_n + 1e-9).floor()
+        };
         let points = gears.len() as f64 * speeds * (2.0 * half_forces + 1.0) * socs.len().max(1) as f64;
         if points.is_nan() || points > MAX_POINTS as f64 {
             let field = if s.speed_step_mps < s.force_step_n / 50.0 {
