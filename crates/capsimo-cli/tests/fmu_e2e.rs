@@ -102,20 +102,31 @@ fn simplify(study: &Path, out: &Path, extra: &[&str]) -> Output {
     capsimo(&a)
 }
 
-/// The map and validation files a simplify run writes, by name.
-/// (f_EM is validated with soc held at the lowest, middle and highest soc of the window.)
-const MAP_FILES: [&str; 7] = [
-    "f_ice.csv",
-    "f_em.csv",
-    "f_aux.csv",
-    "validation_f_ice.csv",
-    "validation_f_em-soc0.40.csv",
-    "validation_f_em-soc0.50.csv",
-    "validation_f_em-soc0.60.csv",
-];
+/// The map and validation files a simplify run wrote into `dir`, by name:
+/// the three maps and every `validation_*.csv` (f_EM is validated with soc
+/// held at the lowest, middle and highest soc of the window within the grid's
+/// levels, so their names depend on the grid).
+fn map_files(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".csv") && (n.starts_with("validation_") || n.starts_with("f_")))
+        .collect();
+    names.sort();
+    names
+}
 
 fn assert_same_files(a: &Path, b: &Path, what: &str) {
-    for f in MAP_FILES {
+    let names = map_files(a);
+    assert_eq!(names, map_files(b), "{what}: the two runs wrote different map files");
+    for f in ["f_ice.csv", "f_em.csv", "f_aux.csv"] {
+        assert!(names.iter().any(|n| n == f), "{what}: {f} missing in {}", a.display());
+    }
+    assert!(
+        names.iter().filter(|n| n.starts_with("validation_f_em")).count() >= 2,
+        "{what}: f_EM validated at fewer than two soc levels: {names:?}"
+    );
+    for f in &names {
         let (x, y) = (
             std::fs::read_to_string(a.join(f)).unwrap(),
             std::fs::read_to_string(b.join(f)).unwrap(),
