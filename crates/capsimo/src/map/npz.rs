@@ -283,6 +283,46 @@ mod tests {
     use super::*;
     use crate::map::native::tests::{assert_bit_identical, awkward_map};
 
+    /// A `.npy` member with `header` (a dict as NumPy writes it) and `payload`.
+    fn npy_with(header: &str, payload: &[u8]) -> Vec<u8> {
+        let mut out = NPY_MAGIC.to_vec();
+        out.extend_from_slice(&[1, 0]);
+        out.extend_from_slice(&u16::try_from(header.len()).unwrap().to_le_bytes());
+        out.extend_from_slice(header.as_bytes());
+        out.extend_from_slice(payload);
+        out
+    }
+
+    /// Byte counts that overflow `usize` (on 23b97d8 `numel * width * 4` and
+    /// `numel * size` overflowed: a panic in a debug build, a wrapped count that
+    /// matched an empty payload in a release build): errors, never a panic.
+    #[test]
+    fn byte_counts_that_overflow_are_errors() {
+        let text = npy_with(
+            "{'descr': '<U2305843009213693952', 'fortran_order': False, 'shape': (2,), }",
+            b"",
+        );
+        let e = parse_npy(&text).unwrap_err();
+        assert!(e.contains("data bytes"), "{e}");
+        let num = npy_with(
+            "{'descr': '<f8', 'fortran_order': False, 'shape': (2305843009213693952,), }",
+            b"",
+        );
+        let e = parse_npy(&num).unwrap_err();
+        assert!(e.contains("more than any map holds"), "{e}");
+        let huge = npy_with(
+            "{'descr': '<f8', 'fortran_order': False, 'shape': (4294967296, 4294967296), }",
+            b"",
+        );
+        assert!(parse_npy(&huge).unwrap_err().contains("more than any map holds"));
+        // A well-formed small one still reads.
+        let ok = npy_with(
+            "{'descr': '<f8', 'fortran_order': False, 'shape': (1,), }",
+            &1.5f64.to_le_bytes(),
+        );
+        assert!(matches!(parse_npy(&ok).unwrap(), Var::Num { data, .. } if data == vec![1.5]));
+    }
+
     #[test]
     fn npz_round_trip_is_bit_exact_and_deterministic() {
         let q = awkward_map();
