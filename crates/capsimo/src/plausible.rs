@@ -39,6 +39,11 @@ pub const MAX_FUEL_FLOW_KG_S: f64 = MAX_FUEL_POWER_W / MIN_FUEL_LHV_J_KG;
 /// corrupt file.
 pub const MAX_SOC_RATE_PER_S: f64 = 100.0 / 3600.0;
 
+/// Largest traction battery accepted [kWh]: ten times the packs of the largest
+/// battery-electric road vehicles (heavy trucks and mining dumpers carry about
+/// 0.6–1 MWh); a value above it is Wh read as kWh or a corrupt file.
+pub const MAX_PACK_ENERGY_KWH: f64 = 10_000.0;
+
 /// A quantity of a map (axis or output) that capsimo knows by name: its unit
 /// and the interval its values must lie in.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -465,6 +465,16 @@ impl Study {
                     format!("must be a positive finite number (got {e})"),
                 ));
             }
+            if e > crate::plausible::MAX_PACK_ENERGY_KWH {
+                return Err(self.err(
+                    "optimize.battery_energy_kwh",
+                    format!(
+                        "{e} kWh is not a vehicle's traction battery (at most {} kWh, ten times the largest \
+                         battery-electric trucks'); is it given in Wh?",
+                        crate::plausible::MAX_PACK_ENERGY_KWH
+                    ),
+                ));
+            }
         }
         Ok(())
     }

@@ -225,6 +225,30 @@ impl QuasiStaticMap {
                 }
             }
         }
+        // The force limits (per soc level for f_EM): over the map's own axes, each
+        // defined bound a plausible load (a limit of 1e9 N would let the DP ask the
+        // map for forces it was never made at).
+        self.validate()?;
+        if let Some(l) = &self.limits {
+            let name = l.load_name();
+            check_unit(name, l.load_unit()).map_err(|m| bad(format!("limits.{name}"), m))?;
+            let trailing = l.trailing_len();
+            for (p, (&lo, &hi)) in l.min().iter().zip(l.max()).enumerate() {
+                for v in [lo, hi] {
+                    check_value(name, v).map_err(|m| {
+                        bad(
+                            format!("limits.{name}"),
+                            format!(
+                                "at leading point {} (of {}), trailing point {} (of {trailing}): {m}",
+                                p / trailing,
+                                l.leading().len(),
+                                p % trailing
+                            ),
+                        )
+                    })?;
+                }
+            }
+        }
         Ok(())
     }
 }
