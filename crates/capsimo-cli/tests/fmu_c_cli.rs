@@ -273,3 +273,36 @@ fn info_loads_the_binary_and_messages_say_things_once() {
     assert!(e.contains("/nonexistent/m.fmu"), "{e}");
     assert!(leftovers(&tmp).is_empty(), "left in TMPDIR: {:?}", leftovers(&tmp));
 }
+
+/// `capsimo fmu info x.fmu | head -2`: the reader goes away after two lines;
+/// the command exits 0 without a panic message (on 23b97d8 it panicked on EPIPE)
+/// and leaves no unpacked folder behind.
+#[test]
+fn info_into_a_closed_pipe_exits_quietly_and_cleans_up() {
+    let Some(cc) = cfmu::cc() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let fmu = cfmu::stepper_fmu(&cc, dir.path(), true, "");
+    let tmp = fresh_tmp(dir.path(), "t");
+    for extra in [&[][..], &["--in-process"][..]] {
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader); // every write to `writer` now fails with EPIPE
+        let o = Command::new(env!("CARGO_BIN_EXE_capsimo"))
+            .args(["fmu", "info", fmu.to_str().unwrap()])
+            .args(extra)
+            .env("TMPDIR", &tmp)
+            .stdout(std::process::Stdio::from(writer))
+            .output()
+            .unwrap();
+        let e = stderr(&o);
+        assert!(
+            o.status.success() && !e.contains("panicked"),
+            "{extra:?}: {:?} {e}",
+            o.status
+        );
+        assert!(
+            leftovers(&tmp).is_empty(),
+            "{extra:?}: left in TMPDIR: {:?}",
+            leftovers(&tmp)
+        );
+    }
+}

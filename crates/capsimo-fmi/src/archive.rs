@@ -2,7 +2,7 @@
 //! and writing an archive from files on disk or in memory (for export).
 
 use crate::{FmiError, Result};
-use std::io::{Read, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Extract `fmu` into the fresh directory `into`. Entries that would escape
@@ -29,12 +29,15 @@ pub fn extract(fmu: &Path, into: &Path) -> Result<()> {
         if let Some(parent) = target.parent() {
             std::fs::create_dir_all(parent).map_err(|e| FmiError::io(parent, e))?;
         }
+        // Streamed: nothing is allocated by the size the archive declares (a
+        // crafted header may claim exabytes).
         let mut out = std::fs::File::create(&target).map_err(|e| FmiError::io(&target, e))?;
-        let mut buf = Vec::with_capacity(entry.size() as usize);
-        entry
-            .read_to_end(&mut buf)
-            .map_err(|e| not_fmu(format!("zip entry '{}' unreadable ({e})", rel.display())))?;
-        out.write_all(&buf).map_err(|e| FmiError::io(&target, e))?;
+        std::io::copy(&mut entry, &mut out).map_err(|e| match e.kind() {
+            std::io::ErrorKind::InvalidData | std::io::ErrorKind::UnexpectedEof => {
+                not_fmu(format!("zip entry '{}' unreadable ({e})", rel.display()))
+            }
+            _ => FmiError::io(&target, e),
+        })?;
     }
     Ok(())
 }
@@ -57,9 +60,31 @@ pub enum Entry {
     File { name: String, path: PathBuf },
 }
 
-/// Write `entries` as a deflated zip archive to `out` (replaced if it exists).
+/// Writes `path` atomically: `fill` writes a temporary file in the same folder,
+/// which is flushed to disk and renamed over `path`; on any failure (a full
+/// disk) `path` keeps its old content, or stays absent, and the temporary file
+/// is removed.
+pub(crate) fn write_replacing(path: &Path, fill: impl FnOnce(&mut std::fs::File) -> Result<()>) -> Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let mut tmp = tempfile::Builder::new()
+        .prefix(".capsimo-tmp-")
+        .tempfile_in(dir)
+        .map_err(|e| FmiError::io(path, e))?;
+    fill(tmp.as_file_mut())?;
+    tmp.as_file().sync_all().map_err(|e| FmiError::io(path, e))?;
+    tmp.persist(path).map_err(|e| FmiError::io(path, e.error))?;
+    Ok(())
+}
+
+/// Write `entries` as a deflated zip archive to `out` (replaced atomically if it exists).
 pub fn write(out: &Path, entries: &[Entry]) -> Result<()> {
-    let file = std::fs::File::create(out).map_err(|e| FmiError::io(out, e))?;
+    write_replacing(out, |file| write_zip(file, out, entries))
+}
+
+fn write_zip(file: &mut std::fs::File, out: &Path, entries: &[Entry]) -> Result<()> {
     let mut zip = zip::ZipWriter::new(file);
     let text_opts = zip::write::SimpleFileOptions::default()
         .compression_method(zip::CompressionMethod::Deflated)
@@ -85,6 +110,30 @@ pub fn write(out: &Path, entries: &[Entry]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A write that fails half way (a full disk) leaves the old file whole and no
+    /// temporary file behind; a good one replaces it.
+    #[test]
+    fn a_failed_write_keeps_the_old_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("out.csv");
+        std::fs::write(&p, "old\n").unwrap();
+        let e = write_replacing(&p, |f| {
+            f.write_all(b"new, half").map_err(|e| FmiError::io(&p, e))?;
+            Err(FmiError::io(&p, std::io::Error::other("no space left on device")))
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("no space"), "{e}");
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "old\n");
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            1,
+            "no temporary file left"
+        );
+        write_replacing(&p, |f| f.write_all(b"new\n").map_err(|e| FmiError::io(&p, e))).unwrap();
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "new\n");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
 
     #[test]
     fn round_trip_and_non_zip() {

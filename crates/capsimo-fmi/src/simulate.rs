@@ -252,8 +252,12 @@ pub fn format_value(v: f64, kind: ValueKind) -> String {
 
 impl Trajectory {
     /// Write as CSV: header `time,<names>`, values as [`format_value`] writes them.
+    /// The file is replaced atomically (a temporary file renamed over it).
     pub fn write_csv(&self, path: &Path) -> Result<()> {
-        let file = std::fs::File::create(path).map_err(|e| FmiError::io(path, e))?;
+        crate::archive::write_replacing(path, |file| self.write_csv_to(file, path))
+    }
+
+    fn write_csv_to(&self, file: &mut std::fs::File, path: &Path) -> Result<()> {
         let mut w = std::io::BufWriter::new(file);
         let io = |e: std::io::Error| FmiError::io(path, e);
         let mut line = String::from("time");
