@@ -385,6 +385,20 @@ control_points = 31
         out.join("parallel/f_aux.json").is_file(),
         "the no-traction drain map is written"
     );
+    // `run` writes every map as .mat and .npz too, as the README and GUIDE say
+    // (on 23b97d8 only `simplify` did): the same values, bit for bit.
+    for kind in ["f_ice", "f_em", "f_aux"] {
+        let at = |ext: &str| out.join(format!("parallel/{kind}.{ext}"));
+        let json = capsimo::map::read_json(&at("json")).unwrap();
+        for other in [
+            capsimo::map::read_mat(&at("mat")).unwrap(),
+            capsimo::map::read_npz(&at("npz")).unwrap(),
+        ] {
+            let bits = |q: &capsimo::map::QuasiStaticMap| q.map.data().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&json), bits(&other), "{kind}");
+            assert_eq!(json.map.grid(), other.map.grid(), "{kind}");
+        }
+    }
     assert_hybrid_figures_complete(p);
     // The replay and the own controller are figures of their own, each with the soc
     // range it went through and whether it left the window.
