@@ -429,3 +429,25 @@ fn a_second_study_replaces_the_first_studys_outputs() {
     assert_eq!(std::fs::read_to_string(out.join("my-notes.txt")).unwrap(), "mine");
     assert!(stderr(&o).contains("removed"), "{}", stderr(&o));
 }
+
+/// A 2-row trace from elsewhere spanning 1e9 s: 1e9 DP stages, refused at once
+/// naming the configuration's trace (on 23b97d8 the stages were allocated).
+#[test]
+fn a_trace_of_a_billion_seconds_is_refused_naming_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    std::fs::write(d.join("long.csv"), "time_s,v_w_mps,F_w_n,gear\n0,0,0,1\n1e9,0,0,1\n").unwrap();
+    let ex = example();
+    let text = std::fs::read_to_string(ex.join("study.toml"))
+        .unwrap()
+        .replace("\"parallel/trace.csv\"", &format!("{:?}", d.join("long.csv")))
+        .replace("\"conventional/", &format!("\"{}/conventional/", ex.display()))
+        .replace("\"parallel/", &format!("\"{}/parallel/", ex.display()))
+        + "\n[limits]\nmemory_gb = 4.0\n";
+    std::fs::write(d.join("t.toml"), text).unwrap();
+    let t0 = Instant::now();
+    let o = optimize(&d.join("t.toml"), &d.join("o"));
+    assert_refused(&o, &["configurations[1].trace", "memory", "DP"]);
+    assert!(t0.elapsed() < Duration::from_secs(30), "{:?}", t0.elapsed());
+    assert!(!d.join("o/results.json").exists());
+}

@@ -43,6 +43,13 @@ pub const SIM_S_PER_POINT_ICE: f64 = 1.55;
 /// As [`SIM_S_PER_POINT_ICE`] for f_EM: 54,762 of 1,421,775 points for
 /// 636,925 s, 0.45 s per grid point.
 pub const SIM_S_PER_POINT_EM: f64 = 0.45;
+/// As [`SIM_S_PER_POINT_ICE`] for f_aux (the no-traction drain, F_w = 0 only,
+/// never refined): 895 of its 1,775 points (`capsimo run`, 2026-12-17, the
+/// chains' journal) for 27,967 s, 15.8 s per grid point.
+pub const SIM_S_PER_POINT_AUX: f64 = 15.8;
+/// Validation runs of f_EM per round: the lowest, middle and highest soc of the
+/// window (`simplify::validate`).
+pub const VALIDATION_SOCS_EM: f64 = 3.0;
 /// (State, control) evaluations per second and thread of the real DP, end to
 /// end (problem build, table fill with map lookups, backward and forward pass):
 /// `cargo bench -p capsimo-vehicles --bench dp_default_study` measured 7.2e7
@@ -50,10 +57,16 @@ pub const SIM_S_PER_POINT_EM: f64 = 0.45;
 /// average about 5); an idle machine is several times faster, so the DP's wall
 /// time is a generous figure.
 pub const DP_EVALUATIONS_PER_S_PER_THREAD: f64 = 1.2e7;
-/// DP solves of one hybrid configuration in `capsimo run`: the optimum, the
-/// penalty comparison, the rule-based comparison and the optimum at the
-/// replay's final soc.
-pub const DP_SOLVES_PER_HYBRID: f64 = 4.0;
+/// DP solves of one hybrid configuration in `capsimo run`, at most: the optimum,
+/// the charge correction's two further final socs (three when the target lies
+/// at the window's edge or the final state is a penalty), the other final-state
+/// handling, the three assumption variants (no electric driving, half the
+/// machine, half the soc window) and the optimum at the replay's final soc
+/// (`optimize::evaluate_hybrid`, `optimize::charge`, `optimize::variants`).
+pub const DP_SOLVES_PER_HYBRID: f64 = 9.0;
+/// Controls of a DP stage beyond `optimize.control_points`: F_EM = F_w and
+/// F_EM = 0 are exact members of every stage's control set.
+pub const DP_EXTRA_CONTROLS: f64 = 2.0;
 
 /// What the estimate needs to know of one configuration that the study file
 /// alone does not say.
@@ -316,18 +329,36 @@ impl StudyEstimate {
                     model_rate,
                     workers,
                 } => {
-                    let kinds: &[(&str, bool)] = match c.powertrain {
-                        Powertrain::Conventional => &[("f_ice", false)],
-                        _ => &[("f_ice", false), ("f_em", true)],
+                    // (map, soc axis, force axis, validated and refined on the cycle)
+                    let kinds: &[(&str, bool, bool, bool)] = match c.powertrain {
+                        Powertrain::Conventional => &[("f_ice", false, true, true)],
+                        _ => &[
+                            ("f_ice", false, true, true),
+                            ("f_aux", true, false, false),
+                            ("f_em", true, true, true),
+                        ],
                     };
                     let rate = model_rate.max(1e-9) * (*workers).max(1) as f64;
                     let g = *gears as f64;
-                    for &(kind, em) in kinds {
-                        let n0 = g * n_v * n_f * if em { n_soc } else { 1.0 };
-                        let dims = if em { 3.0 } else { 2.0 };
-                        let nr = g * refined(n_v, r) * refined(n_f, r) * if em { refined(n_soc, r) } else { 1.0 };
-                        let per_pt = if em { SIM_S_PER_POINT_EM } else { SIM_S_PER_POINT_ICE };
+                    for &(kind, em, force, refines) in kinds {
+                        let r = if refines { r } else { 0 };
+                        let n_f = if force { n_f } else { 1.0 };
+                        let socs = |n: f64| if em { n } else { 1.0 };
+                        let n0 = g * n_v * n_f * socs(n_soc);
+                        let dims = 1.0 + f64::from(u8::from(force)) + f64::from(u8::from(em));
+                        let nr = g * refined(n_v, r) * refined(n_f, r) * socs(refined(n_soc, r));
+                        let per_pt = match (em, force) {
+                            (false, _) => SIM_S_PER_POINT_ICE,
+                            (true, true) => SIM_S_PER_POINT_EM,
+                            (true, false) => SIM_S_PER_POINT_AUX,
+                        };
                         let mut drivers = speed_drivers(dims);
+                        if !refines {
+                            drivers.retain(|d| d.field != "simplify.max_refinements");
+                        }
+                        if !force {
+                            drivers.retain(|d| !d.field.starts_with("simplify.force_"));
+                        }
                         drivers.push(Driver {
                             field: "simplify.gears".into(),
                             ratio: g / 5.0,
@@ -342,13 +373,22 @@ impl StudyEstimate {
                                 ratio: n_soc / d_sim.soc_level_count as f64,
                             });
                         }
+                        let forces = if force {
+                            format!(" × {n_f} forces")
+                        } else {
+                            " at F_w = 0".to_string()
+                        };
                         lines.push(Line {
                             configuration: c.name.clone(),
                             what: format!("{kind} map"),
                             detail: format!(
-                                "{} grid points ({gears} gears × {n_v} speeds × {n_f} forces{}), {} after {r} refinement(s)",
+                                "{} grid points ({gears} gears × {n_v} speeds{forces}{}), {} after {r} refinement(s)",
                                 count(n0),
-                                if em { format!(" × {n_soc} soc levels") } else { String::new() },
+                                if em {
+                                    format!(" × {n_soc} soc levels")
+                                } else {
+                                    String::new()
+                                },
                                 count(nr)
                             ),
                             kept_bytes: nr * MAP_BYTES_PER_POINT_KEPT,
@@ -362,14 +402,15 @@ impl StudyEstimate {
                             drivers,
                         });
                     }
-                    // Own-controller run, one validation run per map and round, the replay.
-                    let hybrid = if c.powertrain == Powertrain::Conventional {
-                        0.0
+                    // Own-controller run, the validation runs of every round (f_ICE one, f_EM
+                    // one per validation soc), the replay of the optimum.
+                    let (validations, hybrid) = if c.powertrain == Powertrain::Conventional {
+                        (1.0, 0.0)
                     } else {
-                        1.0
+                        (1.0 + VALIDATION_SOCS_EM, 1.0)
                     };
-                    let runs = 1.0 + kinds.len() as f64 + hybrid;
-                    let runs_max = 1.0 + kinds.len() as f64 * (r as f64 + 1.0) + hybrid;
+                    let runs = 1.0 + validations + hybrid;
+                    let runs_max = 1.0 + validations * (r as f64 + 1.0) + hybrid;
                     let samples = plan.cycle_duration_s / sim.comm_step_s + 1.0;
                     let one_rate = model_rate.max(1e-9);
                     lines.push(Line {
@@ -424,13 +465,21 @@ impl StudyEstimate {
                 Source::Model { .. } => plan.cycle_duration_s,
             };
             let stages = (duration / opt.dt_s).ceil().max(1.0);
+            // The length of the stages' time: the study's cycle, or the configuration's own trace.
+            let length_field = match &c.source {
+                Source::Model { .. } => "study.cycle".to_string(),
+                Source::Files { .. } => match s.configurations.iter().position(|k| k.name == c.name) {
+                    Some(i) => format!("configurations[{i}].trace"),
+                    None => format!("the trace of configuration '{}'", c.name),
+                },
+            };
             let mut stage_drivers = vec![
                 Driver {
                     field: "optimize.dt_s".into(),
                     ratio: d_opt.dt_s / opt.dt_s,
                 },
                 Driver {
-                    field: "study.cycle".into(),
+                    field: length_field,
                     ratio: duration / DEFAULT_CYCLE_S,
                 },
             ];
@@ -457,14 +506,16 @@ impl StudyEstimate {
                 nx = 2.0 * (nx - 1.0) + 1.0;
                 nu = 2.0 * (nu - 1.0) + 1.0;
             }
+            let nu_stage = nu + DP_EXTRA_CONTROLS;
             // Backward pass (capsimo-dp kernel): cost-to-go of every stage (f64) and the
             // policy as u32 argmins, one stage's tables (dx: nx·nu f64, cost: nu f64); the
             // problem's control and fuel tables per stage; the stages and their run.
             let cost_to_go = (stages + 1.0) * nx * 8.0;
             let policy = stages * nx * 4.0;
-            let tables = nx * nu * 8.0 + nu * 8.0;
-            let problem = stages * (nu + 1.0) * 16.0;
-            let evaluations = stages * nx * nu;
+            let tables = nx * nu_stage * 8.0 + nu_stage * 8.0;
+            // per stage and control the EM force and the fuel (f64 each), per stage an offset
+            let problem = stages * (nu_stage * 16.0 + 8.0);
+            let evaluations = stages * nx * nu_stage;
             let solves = DP_SOLVES_PER_HYBRID + if plan.convergence { 10.0 } else { 0.0 };
             let dp_wall = solves * evaluations / (DP_EVALUATIONS_PER_S_PER_THREAD * plan.threads.max(1) as f64);
             let mut drivers = vec![
@@ -716,6 +767,18 @@ mod tests {
             e.lines.iter().any(|l| l.detail.starts_with("1421775 grid points")),
             "{e}"
         );
+        // f_aux: 5 gears × 71 speeds × 5 soc levels at F_w = 0, never refined.
+        let aux = e.lines.iter().find(|l| l.what == "f_aux map").expect("an f_aux line");
+        assert!(
+            aux.detail.starts_with("1775 grid points") && aux.detail.ends_with("1775 after 0 refinement(s)"),
+            "{}",
+            aux.detail
+        );
+        // The DP: 1180 stages × 401 soc points × (201 + 2) controls per solve.
+        let dp = e.lines.iter().find(|l| l.what == "DP").unwrap();
+        let evaluations = 1180.0 * 401.0 * 203.0;
+        let want = DP_SOLVES_PER_HYBRID * evaluations / (DP_EVALUATIONS_PER_S_PER_THREAD * 2.0);
+        assert!((dp.wall_s - want).abs() < 1e-9 * want, "{} vs {want}", dp.wall_s);
         assert!(e.peak_bytes() < 5e9, "{e}");
         e.check("s.toml").unwrap();
         let text = e.to_string();
@@ -750,5 +813,19 @@ mod tests {
         p.cycle_duration_s = 1e9;
         let e = StudyEstimate::new(&p).check("s.toml").unwrap_err().to_string();
         assert!(e.contains("study.cycle"), "{e}");
+        // Maps and a trace from elsewhere: a trace of 1e9 s names that configuration's trace.
+        let mut s = with_limit(base.clone(), 8.0);
+        s.configurations[1].name = "given".into();
+        let mut p = plan_for(&s, false);
+        p.configurations[1] = ConfigPlan {
+            name: "given".into(),
+            powertrain: Powertrain::Parallel,
+            source: Source::Files {
+                trace_duration_s: 1e9,
+                map_points: 10_000,
+            },
+        };
+        let e = StudyEstimate::new(&p).check("s.toml").unwrap_err().to_string();
+        assert!(e.contains("field 'configurations[1].trace'"), "{e}");
     }
 }
