@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use super::hybrid_report;
 use anyhow::{bail, Context};
-use capsimo::map::{names, read_csv, read_json, read_mat, read_npz, CsvLayout, MapMeta, MapSet, QuasiStaticMap};
+use capsimo::map::{names, MapSet, QuasiStaticMap};
 use capsimo::model::Powertrain;
 use capsimo::optimize::{convergence, evaluate_conventional, evaluate_hybrid, DpSetup, HybridEvaluation};
 use capsimo::quasistatic::{drain_unknown, l_per_100km, EmMap, IceMap, Run, Stage, Trace};
@@ -50,43 +50,7 @@ pub struct Prepared {
 pub type Replayer<'a> = &'a dyn Fn(&str, &capsimo::optimize::SplitPlan<'_>) -> anyhow::Result<Option<CycleRun>>;
 
 fn load_map(path: &Path, kind: &str) -> anyhow::Result<QuasiStaticMap> {
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase();
-    let q = match ext.as_str() {
-        "json" => read_json(path)?,
-        "mat" => read_mat(path)?,
-        "npz" => read_npz(path)?,
-        "csv" => {
-            let n_axes = if kind == names::F_EM { 4 } else { 3 };
-            let layout = CsvLayout {
-                n_axes,
-                discrete: vec![names::GEAR.to_string()],
-            };
-            let map = read_csv(path, &layout)?;
-            let meta = MapMeta::new(kind, None, path.display().to_string());
-            if kind == names::F_AUX {
-                // (gear, v_w, soc): no load axis, no limits
-                QuasiStaticMap::new(meta, map)
-            } else {
-                QuasiStaticMap::with_region_limits(meta, map, 2)?
-            }
-        }
-        _ => bail!(
-            "{}: unknown map format (use the native .json, the long-format .csv, .mat or .npz)",
-            path.display()
-        ),
-    };
-    if q.meta.kind != kind {
-        bail!(
-            "{}: this file holds the map '{}', but it is given as {kind}",
-            path.display(),
-            q.meta.kind
-        );
-    }
-    Ok(q)
+    Ok(capsimo::map::read_for_study(path, kind)?)
 }
 
 /// The configurations of a study that bring maps and a trace.
@@ -294,18 +258,23 @@ fn convergence_sweep(study: &Study, ev: &Evaluated) -> anyhow::Result<serde_json
     eprintln!("{}: convergence sweep over {} grids ...", ev.prepared.name, grids.len());
     let pts = convergence(&ev.stages, &ice, &em, &setup, &grids)?;
     let finest = pts.last().map_or(f64::NAN, |p| p.fuel_kg);
-    println!(
+    outln!(
         "\nConvergence of the optimum ({}), fuel against the DP grid:",
         ev.prepared.name
     );
-    println!(
+    outln!(
         "{:>10} {:>14} {:>12} {:>10} {:>14} {:>9}",
-        "soc pts", "control pts", "l/100 km", "fuel g", "vs finest %", "wall s"
+        "soc pts",
+        "control pts",
+        "l/100 km",
+        "fuel g",
+        "vs finest %",
+        "wall s"
     );
     let mut rows = Vec::new();
     for p in &pts {
         let rel = 100.0 * (p.fuel_kg - finest) / finest;
-        println!(
+        outln!(
             "{:>10} {:>14} {:>12.4} {:>10.2} {:>14.3} {:>9.2}",
             p.soc_points,
             p.control_points,
@@ -840,17 +809,22 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
         trajectories: &t,
     };
     write_report(out, &report)?;
-    std::fs::write(out.join("study.effective.toml"), study.effective_toml()?)
-        .with_context(|| format!("writing {}", out.join("study.effective.toml").display()))?;
+    capsimo::io::write_atomic(&out.join("study.effective.toml"), study.effective_toml()?.as_bytes())?;
 
     // Summary on stdout: every figure with its final soc and charge-corrected value.
-    println!(
+    outln!(
         "\n{:<14} {:<52} {:>9} {:>9} {:>11} {:>11} {:>8}",
-        "configuration", "figure", "l/100 km", "final soc", "corrected", "kWh/100 km", "impr. %"
+        "configuration",
+        "figure",
+        "l/100 km",
+        "final soc",
+        "corrected",
+        "kWh/100 km",
+        "impr. %"
     );
     for c in &results.configurations {
         for (i, f) in c.figures.iter().enumerate() {
-            println!(
+            outln!(
                 "{:<14} {:<52} {:>9.3} {:>9} {:>11} {:>11} {:>8}{}",
                 if i == 0 { c.name.as_str() } else { "" },
                 f.what.chars().take(52).collect::<String>(),
@@ -871,14 +845,23 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
             );
         }
     }
-    println!("(corrected: fuel at net battery energy zero, see report.html; kWh/100 km: a charge-depleting study's electricity)");
+    outln!("(corrected: fuel at net battery energy zero, see report.html; kWh/100 km: a charge-depleting study's electricity)");
     if let Some(d) = &results.dp {
-        println!(
+        outln!(
             "DP: {} soc × {} controls × {} stages, {:.2} s, {:.3e} evaluations/s",
-            d.soc_points, d.control_points, d.stages, d.wall_s, d.evaluations_per_s
+            d.soc_points,
+            d.control_points,
+            d.stages,
+            d.wall_s,
+            d.evaluations_per_s
         );
     }
-    println!("report: {}", out.join("report.html").display());
+    Ok(())
+}
+
+/// The last line of `run` and `optimize`, once the outputs are in place.
+pub fn print_summary(_study: &Study, root: &Path) -> anyhow::Result<()> {
+    outln!("report: {}", root.join("report.html").display());
     Ok(())
 }
 
@@ -920,7 +903,18 @@ pub fn sanitize(s: &str) -> String {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let study = Study::load(&args.study)?;
+    let out_dir = super::plan::open_out(&args.out)?;
     let prepared = prepare_from_files(&study)?;
+    let plans = prepared
+        .iter()
+        .map(|p| {
+            let points = p.maps.maps.values().map(|m| m.map.grid().len()).sum();
+            super::plan::files_plan(&p.name, p.powertrain, p.trace.duration_s(), points)
+        })
+        .collect();
+    super::plan::estimate(&study, 0.0, plans, args.convergence)?;
     let evs = evaluate_all(&study, prepared, None)?;
-    write_outputs(&study, &evs, &args.out, args.convergence)
+    write_outputs(&study, &evs, out_dir.path(), args.convergence)?;
+    super::plan::commit(out_dir)?;
+    print_summary(&study, &args.out)
 }

@@ -50,6 +50,8 @@ pub(super) enum Sig {
     FuelMass,
     Acc(AccField),
     KineticEnergy,
+    SocMin,
+    SocMax,
 }
 
 impl Vehicle {
@@ -101,6 +103,8 @@ impl Vehicle {
             Sig::FuelMass => x.acc.fuel_kg - x.acc.fuel_added_kg,
             Sig::Acc(f) => x.acc.get(f),
             Sig::KineticEnergy => self.kinetic(x, &st.d) - st.ke0,
+            Sig::SocMin => self.el.as_ref().map_or(f64::NAN, |el| el.battery.soc_min),
+            Sig::SocMax => self.el.as_ref().map_or(f64::NAN, |el| el.battery.soc_max),
         }
     }
 }
@@ -316,6 +320,24 @@ const SIGNALS: &[SigDef] = &[
         unit: "1/s",
         description: "d soc/dt without ν",
         signal: Sig::SocDot,
+        start: Start::None,
+        hev_only: true,
+    },
+    SigDef {
+        name: "soc_min",
+        causality: Local,
+        unit: "1",
+        description: "lowest usable soc of the pack",
+        signal: Sig::SocMin,
+        start: Start::None,
+        hev_only: true,
+    },
+    SigDef {
+        name: "soc_max",
+        causality: Local,
+        unit: "1",
+        description: "highest usable soc of the pack",
+        signal: Sig::SocMax,
         start: Start::None,
         hev_only: true,
     },
@@ -567,6 +589,8 @@ pub(crate) fn roles(hev: bool) -> Vec<Role> {
             Role::EmOn,
             Role::Soc,
             Role::SocDot,
+            Role::SocMin,
+            Role::SocMax,
         ]);
     }
     r

@@ -199,6 +199,9 @@ pub fn generate(job: &Job<'_>, observer: &dyn Observer) -> Result<SimplifyOutcom
         for k in check {
             m.require(ChainRunner::required_roles(k), &format!("the {k} map"))?;
         }
+        if kinds.iter().any(|k| matches!(k, MapKind::Em | MapKind::Aux)) {
+            crate::model::check_soc_window(&m, job.soc_window, &job.settings.soc_levels, "study")?;
+        }
     }
     let gears = resolve_gears(job)?;
     let threads = worker_count(job);
@@ -246,10 +249,16 @@ fn worker_count(job: &Job<'_>) -> usize {
 
 /// The gears to map: the study's list, or every gear the model engages when asked.
 fn resolve_gears(job: &Job<'_>) -> Result<Vec<u32>> {
-    if !job.settings.gears.is_empty() {
-        return Ok(job.settings.gears.clone());
+    model_gears(job.factory, job.settings)
+}
+
+/// The gears a map of this model covers: the settings' list, or every gear the
+/// model engages when asked for it (`gear_request` = k, up to gear 16).
+pub fn model_gears(factory: &dyn ModelFactory, settings: &SimplifySettings) -> Result<Vec<u32>> {
+    if !settings.gears.is_empty() {
+        return Ok(settings.gears.clone());
     }
-    let mut m = new_bound(job.factory)?;
+    let mut m = new_bound(factory)?;
     let mut gears = Vec::new();
     for k in 1..=MAX_GEAR_PROBE {
         m.reset()?;
@@ -260,7 +269,7 @@ fn resolve_gears(job: &Job<'_>) -> Result<Vec<u32>> {
             }
             break;
         }
-        m.step(job.settings.comm_step_s)?;
+        m.step(settings.comm_step_s)?;
         if m.get(Role::Gear)?.round() != f64::from(k) {
             break;
         }
@@ -504,6 +513,13 @@ fn generate_map(
                 ));
                 break;
             }
+        }
+        if grid.halved_len().is_none() {
+            observer.note(&format!(
+                "{kind}: {why}, but a halved grid would exceed {} points; keeping this grid",
+                crate::map::MAX_POINTS
+            ));
+            break;
         }
         observer.note(&format!("{kind}: {why}: halving the grid steps"));
         let fine = grid.halved();
