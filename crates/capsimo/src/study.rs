@@ -166,8 +166,31 @@ impl Default for SteadySettings {
 pub enum FinalState {
     /// c·(soc(t_f) − soc_f)² added to the cost (paper eq. 20).
     Penalty,
-    /// soc(t_f) = soc_f exactly (boundary-line method).
+    /// soc(t_f) = soc_f: the DP solves for the boundary-line window soc_f ± one soc grid step,
+    /// then the forward run's end is moved onto soc_f by re-solving one stage's EM force.
     Exact,
+    /// soc(t_f) anywhere in [soc_final_min, soc_final_max] at no cost (DPM's default).
+    Window,
+}
+
+/// A state of the DP (`[optimize] states`): soc always; the engine on/off and the gear optionally
+/// (paper Section 4.3, eq. 26).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DpState {
+    Soc,
+    Engine,
+    Gear,
+}
+
+/// How the stored cost-to-go of the multi-state DP is kept (`[optimize] cost_storage`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CostStorageSetting {
+    /// Offsets in f64, values in f32 (half the memory; the default).
+    #[default]
+    F32,
+    F64,
 }
 
 /// `[optimize]`: the optimal-control problem (19) and the DP grids (Section 3.9).
@@ -200,6 +223,46 @@ pub struct OptimizeSettings {
     /// charge-depleting study). Optional: without it those figures are given in
     /// soc instead, and the report says so.
     pub battery_energy_kwh: Option<f64>,
+    /// The final window of `final_state = "window"` [1].
+    pub soc_final_min: Option<f64>,
+    pub soc_final_max: Option<f64>,
+    /// The DP's states: `["soc"]` (the paper's didactic problem, eq. 19; default),
+    /// `["soc", "engine"]` or `["soc", "engine", "gear"]` (Section 4.3, eq. 26).
+    pub states: Vec<DpState>,
+    /// eq. 26's c1 [kg of fuel]: charged on every engine start and every stop (sets both
+    /// `engine_start_kg` and `engine_stop_kg`; give either c1 or those two).
+    pub c1_kg: Option<f64>,
+    /// Charged on every engine start [kg of fuel] (default 0).
+    pub engine_start_kg: Option<f64>,
+    /// Charged on every engine stop [kg of fuel] (default 0).
+    pub engine_stop_kg: Option<f64>,
+    /// soc one engine start draws from the battery [1] (default 0).
+    pub engine_start_soc: f64,
+    /// eq. 26's c2 [kg of fuel]: charged on every gear change, min(|Δγ|, 1) (default 0).
+    pub c2_kg: f64,
+    /// The gears the DP may choose with `states` including `gear` (0 = neutral); default:
+    /// neutral and every gear of f_ICE.
+    pub gears: Option<Vec<u32>>,
+    /// Storage of the multi-state DP's cost-to-go (`f32`, the default, or `f64`).
+    pub cost_storage: CostStorageSetting,
+}
+
+impl OptimizeSettings {
+    /// Whether the engine state is a DP state.
+    pub fn engine_state(&self) -> bool {
+        self.states.contains(&DpState::Engine)
+    }
+    /// Whether the gear is a DP state.
+    pub fn gear_state(&self) -> bool {
+        self.states.contains(&DpState::Gear)
+    }
+    /// (start, stop) costs [kg] from `c1_kg` or the separate keys.
+    pub fn start_stop_kg(&self) -> (f64, f64) {
+        match self.c1_kg {
+            Some(c) => (c, c),
+            None => (self.engine_start_kg.unwrap_or(0.0), self.engine_stop_kg.unwrap_or(0.0)),
+        }
+    }
 }
 
 impl Default for OptimizeSettings {
@@ -218,6 +281,16 @@ impl Default for OptimizeSettings {
             dt_s: 1.0,
             launch_clutch_slip: true,
             battery_energy_kwh: None,
+            soc_final_min: None,
+            soc_final_max: None,
+            states: vec![DpState::Soc],
+            c1_kg: None,
+            engine_start_kg: None,
+            engine_stop_kg: None,
+            engine_start_soc: 0.0,
+            c2_kg: 0.0,
+            gears: None,
+            cost_storage: CostStorageSetting::F32,
         }
     }
 }
@@ -418,6 +491,98 @@ impl Study {
                 return Err(self.err(
                     "optimize.battery_energy_kwh",
                     format!("must be a positive finite number (got {e})"),
+                ));
+            }
+        }
+        self.validate_final_and_states()
+    }
+
+    /// The final window and the multi-state keys of `[optimize]`.
+    fn validate_final_and_states(&self) -> Result<()> {
+        let o = &self.optimize;
+        match (o.final_state, o.soc_final_min, o.soc_final_max) {
+            (FinalState::Window, None, _) => {
+                return Err(self.err("optimize.soc_final_min", "final_state = \"window\" needs soc_final_min"));
+            }
+            (FinalState::Window, _, None) => {
+                return Err(self.err("optimize.soc_final_max", "final_state = \"window\" needs soc_final_max"));
+            }
+            (FinalState::Window, Some(lo), Some(hi)) => {
+                if !(lo.is_finite() && lo >= o.soc_min && lo <= o.soc_max) {
+                    return Err(self.err(
+                        "optimize.soc_final_min",
+                        format!("{lo} lies outside [soc_min, soc_max] = [{}, {}]", o.soc_min, o.soc_max),
+                    ));
+                }
+                if !(hi.is_finite() && hi >= lo && hi <= o.soc_max) {
+                    return Err(self.err(
+                        "optimize.soc_final_max",
+                        format!("{hi} must lie in [soc_final_min, soc_max] = [{lo}, {}]", o.soc_max),
+                    ));
+                }
+            }
+            (_, Some(_), _) => {
+                return Err(self.err("optimize.soc_final_min", "is only used with final_state = \"window\""));
+            }
+            (_, _, Some(_)) => {
+                return Err(self.err("optimize.soc_final_max", "is only used with final_state = \"window\""));
+            }
+            _ => {}
+        }
+        if o.states.first() != Some(&DpState::Soc) {
+            return Err(self.err(
+                "optimize.states",
+                "must start with \"soc\" (e.g. [\"soc\", \"engine\"])",
+            ));
+        }
+        let mut seen = std::collections::HashSet::new();
+        if let Some(d) = o.states.iter().find(|s| !seen.insert(**s)) {
+            return Err(self.err("optimize.states", format!("{d:?} is listed twice")));
+        }
+        if o.gear_state() && !o.engine_state() {
+            return Err(self.err(
+                "optimize.states",
+                "the gear as a state needs the engine state too: [\"soc\", \"engine\", \"gear\"]",
+            ));
+        }
+        for (field, v) in [
+            ("optimize.c1_kg", o.c1_kg),
+            ("optimize.engine_start_kg", o.engine_start_kg),
+            ("optimize.engine_stop_kg", o.engine_stop_kg),
+            ("optimize.engine_start_soc", Some(o.engine_start_soc)),
+            ("optimize.c2_kg", Some(o.c2_kg)),
+        ] {
+            if let Some(v) = v {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(self.err(field, format!("must be finite and ≥ 0 (got {v})")));
+                }
+            }
+        }
+        if o.c1_kg.is_some() && (o.engine_start_kg.is_some() || o.engine_stop_kg.is_some()) {
+            return Err(self.err(
+                "optimize.c1_kg",
+                "give either c1_kg (start and stop alike) or engine_start_kg / engine_stop_kg, not both",
+            ));
+        }
+        let switching =
+            o.c1_kg.is_some() || o.engine_start_kg.is_some() || o.engine_stop_kg.is_some() || o.engine_start_soc != 0.0;
+        if switching && !o.engine_state() {
+            return Err(self.err(
+                "optimize.states",
+                "engine start/stop costs need the engine as a state: states = [\"soc\", \"engine\"]",
+            ));
+        }
+        if (o.c2_kg != 0.0 || o.gears.is_some()) && !o.gear_state() {
+            return Err(self.err(
+                "optimize.states",
+                "c2_kg and gears need the gear as a state: states = [\"soc\", \"engine\", \"gear\"]",
+            ));
+        }
+        if let Some(g) = &o.gears {
+            if g.is_empty() || g.windows(2).any(|w| w[0] >= w[1]) {
+                return Err(self.err(
+                    "optimize.gears",
+                    "must list at least one gear, strictly ascending (0 = neutral)",
                 ));
             }
         }

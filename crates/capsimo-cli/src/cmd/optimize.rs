@@ -403,6 +403,7 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
         final_state: match study.optimize.final_state {
             FinalState::Exact => "exact".into(),
             FinalState::Penalty => "penalty".into(),
+            FinalState::Window => "window".into(),
         },
         wall_s: h.optimum.wall_s,
         evaluations_per_s: h.optimum.evaluations_per_s(),
@@ -886,6 +887,7 @@ fn study_final(study: &Study) -> &'static str {
     match study.optimize.final_state {
         FinalState::Exact => "exact",
         FinalState::Penalty => "penalty",
+        FinalState::Window => "window",
     }
 }
 

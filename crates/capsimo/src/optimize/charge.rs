@@ -21,9 +21,7 @@ pub const REGRESSION_SPREAD_OF_WINDOW: f64 = 0.1;
 
 /// Whether the study's soc target depletes the battery by design.
 pub fn charge_depleting(setup: &DpSetup) -> bool {
-    let target = match setup.final_soc {
-        FinalSoc::Exact { soc_f } | FinalSoc::Penalty { soc_f, .. } => soc_f,
-    };
+    let target = setup.final_soc.target();
     target < setup.soc_initial - 1e-9
 }
 
@@ -149,9 +147,7 @@ pub fn charge_correction(
             battery_energy_kwh,
         };
     }
-    let target = match setup.final_soc {
-        FinalSoc::Exact { soc_f } | FinalSoc::Penalty { soc_f, .. } => soc_f,
-    };
+    let target = setup.final_soc.target();
     let socs = regression_socs(setup, target);
     let mut fuel_kg = Vec::with_capacity(3);
     let mut failed = None;

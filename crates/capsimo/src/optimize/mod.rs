@@ -6,6 +6,7 @@
 
 pub mod charge;
 pub mod checks;
+pub mod multistate;
 mod replay;
 pub mod variants;
 
@@ -143,8 +144,12 @@ impl Problem1d for Kernel<'_, '_> {
 pub enum FinalSoc {
     /// c·(soc(t_f) − soc_f)² added to the cost (paper eq. 20).
     Penalty { soc_f: f64, c_kg: f64 },
-    /// soc(t_f) = soc_f exactly (boundary lines).
+    /// soc(t_f) = soc_f: the DP solves for the boundary-line window soc_f ± h (one soc grid step
+    /// h), then [`land_exactly`] moves the end of the forward run onto soc_f (see [`FinalSoc::terminal`]).
     Exact { soc_f: f64 },
+    /// soc(t_f) anywhere in [lo, hi] at no cost (boundary lines; DPM's default final condition).
+    /// `soc_f` is the study's reference soc (for the charge correction), not a constraint.
+    Window { soc_f: f64, lo: f64, hi: f64 },
 }
 
 impl FinalSoc {
@@ -156,6 +161,11 @@ impl FinalSoc {
                 c_kg: o.penalty,
             },
             FinalState::Exact => FinalSoc::Exact { soc_f: o.soc_final },
+            FinalState::Window => FinalSoc::Window {
+                soc_f: o.soc_final,
+                lo: o.soc_final_min.unwrap_or(o.soc_final),
+                hi: o.soc_final_max.unwrap_or(o.soc_final),
+            },
         }
     }
 
@@ -169,12 +179,14 @@ impl FinalSoc {
         match self {
             FinalSoc::Penalty { soc_f, c_kg } => Terminal::penalty(vec![soc_f], vec![c_kg]),
             FinalSoc::Exact { soc_f } => Terminal::window(soc_f - h, soc_f + h),
+            FinalSoc::Window { lo, hi, .. } => Terminal::window(lo, hi),
         }
     }
 
-    fn target(self) -> f64 {
+    /// The study's reference final soc (the target of exact and penalty, the reference of a window).
+    pub fn target(self) -> f64 {
         match self {
-            FinalSoc::Penalty { soc_f, .. } | FinalSoc::Exact { soc_f } => soc_f,
+            FinalSoc::Penalty { soc_f, .. } | FinalSoc::Exact { soc_f } | FinalSoc::Window { soc_f, .. } => soc_f,
         }
     }
 }
@@ -266,10 +278,9 @@ fn dp_error(e: DpError, stages: &[Stage], setup: &DpSetup, forward: bool) -> Err
     }
 }
 
-/// Solves eq. 19 for the parallel HEV on `stages` with the maps `fuel`
-/// (f_ICE) and `em` (f_EM). Errors name the constraint and the time step.
-pub fn optimize_parallel(stages: &[Stage], fuel: &dyn FuelMap, em: &dyn SocMap, setup: &DpSetup) -> Result<Optimum> {
-    let started = Instant::now();
+/// Checks the soc window, the initial soc and the final condition against each other; errors
+/// name the study field.
+pub(crate) fn check_window(setup: &DpSetup) -> Result<()> {
     if setup.soc_min.partial_cmp(&setup.soc_max) != Some(std::cmp::Ordering::Less) {
         return Err(Error::config(
             "study",
@@ -298,6 +309,33 @@ pub fn optimize_parallel(stages: &[Stage], fuel: &dyn FuelMap, em: &dyn SocMap, 
             ),
         ));
     }
+    if let FinalSoc::Window { lo, hi, .. } = setup.final_soc {
+        if lo.partial_cmp(&hi).is_none_or(|o| o == std::cmp::Ordering::Greater) {
+            return Err(Error::config(
+                "study",
+                "optimize.soc_final_min",
+                format!("the final window [{lo}, {hi}] is empty"),
+            ));
+        }
+        if !(lo >= setup.soc_min && hi <= setup.soc_max) {
+            return Err(Error::config(
+                "study",
+                "optimize.soc_final_max",
+                format!(
+                    "the final window [{lo}, {hi}] must lie inside the soc window [{}, {}]",
+                    setup.soc_min, setup.soc_max
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Solves eq. 19 for the parallel HEV on `stages` with the maps `fuel`
+/// (f_ICE) and `em` (f_EM). Errors name the constraint and the time step.
+pub fn optimize_parallel(stages: &[Stage], fuel: &dyn FuelMap, em: &dyn SocMap, setup: &DpSetup) -> Result<Optimum> {
+    let started = Instant::now();
+    check_window(setup)?;
     let p = ParallelProblem::with_rules(
         stages.to_vec(),
         fuel,
@@ -647,7 +685,7 @@ pub fn evaluate_hybrid(
                     c_kg: DEFAULT_COMPARISON_PENALTY_KG,
                 },
             ),
-            FinalSoc::Penalty { soc_f, .. } => ("exact", FinalSoc::Exact { soc_f }),
+            FinalSoc::Penalty { soc_f, .. } | FinalSoc::Window { soc_f, .. } => ("exact", FinalSoc::Exact { soc_f }),
         };
         let s = DpSetup {
             final_soc: other,

@@ -65,9 +65,7 @@ pub fn assumption_variants(stages: &[Stage], fuel: &dyn FuelMap, em: &dyn SocMap
     let half = ScaledMachine { inner: em, scale: 0.5 };
     // Half the width, centred between soc_0 and the target (so it holds both), inside the window.
     let half_w = 0.5 * (setup.soc_max - setup.soc_min);
-    let target = match setup.final_soc {
-        super::FinalSoc::Exact { soc_f } | super::FinalSoc::Penalty { soc_f, .. } => soc_f,
-    };
+    let target = setup.final_soc.target();
     let centre = (0.5 * (setup.soc_initial + target)).clamp(setup.soc_min + 0.5 * half_w, setup.soc_max - 0.5 * half_w);
     // The same soc step (half the points), so the DP's resolution does not change with the window.
     let narrow = DpSetup {

@@ -370,7 +370,7 @@ const ENVELOPE_SOC_SAMPLES: usize = 5;
 /// breakpoints the limits lie within both levels'), or at
 /// [`ENVELOPE_SOC_SAMPLES`] soc values of a map without breakpoints.
 /// Individual (soc, F_EM) points outside f_EM are then infeasible one by one.
-fn em_envelope(em: &dyn SocMap, s: &Stage, soc_min: f64, soc_max: f64) -> Option<(f64, f64)> {
+pub(crate) fn em_envelope(em: &dyn SocMap, s: &Stage, soc_min: f64, soc_max: f64) -> Option<(f64, f64)> {
     let mut env: Option<(f64, f64)> = None;
     let mut take = |soc: f64| {
         if let Some((lo, hi)) = em.em_force_limits_n(s.gear, s.v_mps, soc) {
@@ -403,7 +403,7 @@ fn em_envelope(em: &dyn SocMap, s: &Stage, soc_min: f64, soc_max: f64) -> Option
 /// ends exact), with F_EM = 0 and F_EM = F_w made exact members where they lie
 /// inside: a grid force within `tol` of one of them is moved onto it,
 /// otherwise it is inserted (ascending order kept).
-fn control_set(out: &mut Vec<f64>, lo: f64, hi: f64, n: usize, f_w_n: f64) {
+pub(crate) fn control_set(out: &mut Vec<f64>, lo: f64, hi: f64, n: usize, f_w_n: f64) {
     let start = out.len();
     if hi - lo <= 1e-9 * hi.abs().max(1.0) {
         out.push(lo);
