@@ -676,4 +676,67 @@ mod tests {
         assert_eq!(back.simplify, s.simplify);
         assert_eq!(back.optimize, s.optimize);
     }
+
+    #[test]
+    fn multi_state_keys_parse_and_bad_ones_name_the_field() {
+        let s = with(
+            "[optimize]\nstates = [\"soc\", \"engine\", \"gear\"]\nengine_start_kg = 2e-4\nengine_stop_kg = 1e-4\n\
+             c2_kg = 5e-5\ngears = [0, 1, 2]\nfinal_state = \"window\"\nsoc_final_min = 0.48\nsoc_final_max = 0.52\n\
+             cost_storage = \"f64\"\n",
+        )
+        .unwrap();
+        assert!(s.optimize.engine_state() && s.optimize.gear_state());
+        assert_eq!(s.optimize.start_stop_kg(), (2e-4, 1e-4));
+        assert_eq!(s.optimize.final_state, FinalState::Window);
+        let c1 = with("[optimize]\nstates = [\"soc\", \"engine\"]\nc1_kg = 3e-4\n").unwrap();
+        assert_eq!(c1.optimize.start_stop_kg(), (3e-4, 3e-4));
+        let t = c1.effective_toml().unwrap();
+        let back = Study::from_toml(&t, "eff.toml", Path::new(".")).unwrap();
+        assert_eq!(back.optimize, c1.optimize);
+        for (extra, field) in [
+            (
+                "[optimize]\nfinal_state = \"window\"\nsoc_final_max = 0.5\n",
+                "optimize.soc_final_min",
+            ),
+            (
+                "[optimize]\nfinal_state = \"window\"\nsoc_final_min = 0.5\n",
+                "optimize.soc_final_max",
+            ),
+            (
+                "[optimize]\nfinal_state = \"window\"\nsoc_final_min = 0.3\nsoc_final_max = 0.5\n",
+                "optimize.soc_final_min",
+            ),
+            (
+                "[optimize]\nfinal_state = \"window\"\nsoc_final_min = 0.52\nsoc_final_max = 0.5\n",
+                "optimize.soc_final_max",
+            ),
+            ("[optimize]\nsoc_final_min = 0.45\n", "optimize.soc_final_min"),
+            ("[optimize]\nstates = [\"engine\"]\n", "optimize.states"),
+            ("[optimize]\nstates = [\"soc\", \"gear\"]\n", "optimize.states"),
+            (
+                "[optimize]\nstates = [\"soc\", \"engine\", \"engine\"]\n",
+                "optimize.states",
+            ),
+            ("[optimize]\nc1_kg = 1e-4\n", "optimize.states"),
+            (
+                "[optimize]\nstates = [\"soc\", \"engine\"]\nc2_kg = 1e-4\n",
+                "optimize.states",
+            ),
+            (
+                "[optimize]\nstates = [\"soc\", \"engine\"]\nc1_kg = -1.0\n",
+                "optimize.c1_kg",
+            ),
+            (
+                "[optimize]\nstates = [\"soc\", \"engine\"]\nc1_kg = 1e-4\nengine_start_kg = 1e-4\n",
+                "optimize.c1_kg",
+            ),
+            (
+                "[optimize]\nstates = [\"soc\", \"engine\", \"gear\"]\ngears = [2, 1]\n",
+                "optimize.gears",
+            ),
+        ] {
+            let e = with(extra).unwrap_err().to_string();
+            assert!(e.contains(field), "{extra}: {e}");
+        }
+    }
 }

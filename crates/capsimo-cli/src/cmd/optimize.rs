@@ -192,8 +192,23 @@ pub fn evaluate_all(
             Powertrain::Parallel => {
                 let em = em_map(&p.maps)?;
                 eprintln!("{}: optimising the power split by dynamic programming ...", p.name);
-                let h = evaluate_hybrid(&p.trace, &ice, &em, &setup, dt, true, study.optimize.battery_energy_kwh)
+                let mut h = evaluate_hybrid(&p.trace, &ice, &em, &setup, dt, true, study.optimize.battery_energy_kwh)
                     .with_context(ctx)?;
+                let gears: Vec<u32> = ice_q.map.axes()[0].values().iter().map(|&g| g as u32).collect();
+                h.multi_state =
+                    capsimo::optimize::multistate::evaluate_multi_state(&h.stages, &ice, &em, &study.optimize, &gears)
+                        .with_context(ctx)?;
+                if let Some(m) = &h.multi_state {
+                    eprintln!(
+                        "{}: multi-state DP ({} modes): {:.1} g fuel, soc_f {:.4}, {} engine starts, {} gear shifts",
+                        p.name,
+                        m.modes,
+                        1e3 * m.run.fuel_kg,
+                        m.run.soc_final(),
+                        m.starts,
+                        m.shifts
+                    );
+                }
                 let replayed = match replay {
                     Some(f) => {
                         eprintln!("{}: replaying the optimal split in the dynamic model ...", p.name);
@@ -450,6 +465,9 @@ pub fn write_outputs(study: &Study, evs: &[Evaluated], out: &Path, sweep: bool) 
             }
             obj.insert("assumption_variants".into(), serde_json::to_value(&h.variants)?);
             obj.insert("engine_use".into(), serde_json::to_value(h.engine_use)?);
+            if let Some(m) = &h.multi_state {
+                obj.insert("multi_state".into(), serde_json::to_value(m)?);
+            }
             extra.insert(e.prepared.name.clone(), serde_json::Value::Object(obj));
             for n in &h.notes {
                 notes.push(format!("{}: {n}", e.prepared.name));

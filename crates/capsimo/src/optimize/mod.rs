@@ -625,6 +625,10 @@ pub struct HybridEvaluation {
     pub engine_use: variants::EngineUse,
     /// Why a comparison could not be made (the optimum itself stands).
     pub notes: Vec<String>,
+    /// The multi-state optimum (engine state, and gear, as DP states; eq. 26) when the study's
+    /// `[optimize] states` ask for it ([`multistate::evaluate_multi_state`]).
+    #[serde(default)]
+    pub multi_state: Option<multistate::ModalOptimum>,
 }
 
 /// Linear interpolation of a trace signal at time `t`.
@@ -714,6 +718,7 @@ pub fn evaluate_hybrid(
         variants,
         engine_use,
         notes,
+        multi_state: None,
     })
 }
 

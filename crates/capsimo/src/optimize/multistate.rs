@@ -28,10 +28,14 @@
 //! d soc/dt is evaluated once per stage and mode at f_EM's soc breakpoints and interpolated in
 //! soc ([`SocGridRates`]) — exact for a multilinear map.
 //!
-//! Driveline inertia (the approximation, stated): the trace's F_w includes the inertia of the
-//! driveline in the trace's gear; with gears optimised the same F_w is used in every gear. The
-//! error is `(J_e·(i_γ' i_f)² − J_e·(i_γ i_f)²)·a / r_w²` per stage; for the built-in HEV
-//! (see GUIDE.md "Multi-state DP") it is below 2 % of F_w in the accelerations of NEDC.
+//! Driveline inertia (an approximation, not corrected): the trace's F_w includes the inertia
+//! of the shafts spinning in the trace's gear; with gears optimised the same F_w is used in
+//! every gear. The error is `J_s·((i_γ' i_f)² − (i_γ i_f)²)·a / r_w²` per stage (J_s the inertia
+//! on the gearbox input, a the stage's acceleration). For the built-in HEV (J_s = 0.1 engine +
+//! 0.03 machine + 0.02 gearbox input = 0.15 kg·m², i_f = 4.06, r_w = 0.282 m) the shaft inertia
+//! weighs 328, 102, 46, 23 and 13 kg in gears 1–5: a first-gear launch at NEDC's 1.04 m/s²
+//! re-planned in second gear keeps 235 N too much (about 12 % of F_w there), zero at constant
+//! speed. A black-box model does not give J_s; GUIDE.md "Multi-state DP" says so.
 
 use std::cell::RefCell;
 use std::time::Instant;
@@ -526,7 +530,9 @@ impl ModeProblem for ModalProblem<'_> {
             // waiting inside it may start another fill on this thread (which then gets a fresh
             // buffer instead of a borrow conflict).
             let mut b = SCRATCH.with(|c| std::mem::take(&mut *c.borrow_mut()));
-            rates.fill_stage(self.em, &s, u, nu, s.dt_s, f64::INFINITY, &mut b, dx);
+            // Only the controls this stage has: the padding's cost is +inf, so the kernel, the
+            // boundary lines and the forward pass never read its increments.
+            rates.fill_stage_unpadded(self.em, &s, u, nu, s.dt_s, &mut b, dx);
             SCRATCH.with(|c| *c.borrow_mut() = b);
             return Ok(());
         }
@@ -705,6 +711,21 @@ pub fn optimize_modal(
     })
 }
 
+/// The multi-state optimum the study's `[optimize]` table asks for (`states` with `engine`), or
+/// None when its only state is soc; `map_gears` are f_ICE's gears (the default gear set).
+pub fn evaluate_multi_state(
+    stages: &[Stage],
+    fuel: &dyn FuelMap,
+    em: &dyn SocMap,
+    o: &crate::study::OptimizeSettings,
+    map_gears: &[u32],
+) -> Result<Option<ModalOptimum>> {
+    match ModalSetup::from_settings(o, map_gears) {
+        Some(setup) => optimize_modal(stages, fuel, em, &setup).map(Some),
+        None => Ok(None),
+    }
+}
+
 /// Runs a plan (mode during each stage, EM force) on the quasi-static model from `soc0`:
 /// switching soc shifts applied, fuel from the maps at the actual forces. Errors name the step.
 pub fn simulate_modal(p: &ModalProblem<'_>, soc0: f64, modes: &[usize], f_em_n: &[f64]) -> Result<Run> {
@@ -769,12 +790,29 @@ pub fn simulate_modal(p: &ModalProblem<'_>, soc0: f64, modes: &[usize], f_em_n: 
 /// at soc_f. The modes stay as planned (an engine-off traction stage has the single control
 /// F_w and is skipped: moving it would start the engine).
 fn land_modal(p: &ModalProblem<'_>, soc0: f64, soc_f: f64, modes: &[usize], f_em_n: &mut [f64]) -> Result<()> {
-    let end = |f: &[f64]| -> f64 {
+    // soc at the start of each stage of the plan: stages before the one being re-solved keep
+    // their forces, so each trial simulates only from that stage on.
+    let n = modes.len();
+    let mut prefix = Vec::with_capacity(n + 1);
+    {
         let mut x = soc0;
         let mut prev = p.initial_mode();
-        for (k, (&m, &u)) in modes.iter().zip(f).enumerate() {
+        for (k, (&m, &u)) in modes.iter().zip(f_em_n.iter()).enumerate() {
+            prefix.push(x);
             x += p.switch(prev, m).1;
             let (c, next, _) = p.step(k, m, x, u);
+            x = if c.is_finite() { next } else { f64::NAN };
+            prev = m;
+        }
+        prefix.push(x);
+    }
+    let end_from = |from: usize, f: &[f64]| -> f64 {
+        let mut x = prefix[from];
+        let mut prev = if from == 0 { p.initial_mode() } else { modes[from - 1] };
+        for k in from..n {
+            let m = modes[k];
+            x += p.switch(prev, m).1;
+            let (c, next, _) = p.step(k, m, x, f[k]);
             if !c.is_finite() {
                 return f64::NAN;
             }
@@ -783,6 +821,7 @@ fn land_modal(p: &ModalProblem<'_>, soc0: f64, soc_f: f64, modes: &[usize], f_em
         }
         x
     };
+    let end = |f: &[f64]| end_from(0, f);
     let start = end(f_em_n);
     if !start.is_finite() || (start - soc_f).abs() <= 1e-12 {
         return Ok(());
@@ -798,7 +837,7 @@ fn land_modal(p: &ModalProblem<'_>, soc0: f64, soc_f: f64, modes: &[usize], f_em
         let keep = trial[k];
         let limit = if want_more { u[u.len() - 1] } else { u[0] };
         trial[k] = limit;
-        let el = end(&trial);
+        let el = end_from(k, &trial);
         let reached = el.is_finite() && if want_more { el <= soc_f } else { el >= soc_f };
         if !reached {
             trial[k] = keep;
@@ -808,7 +847,7 @@ fn land_modal(p: &ModalProblem<'_>, soc0: f64, soc_f: f64, modes: &[usize], f_em
         for _ in 0..100 {
             let mid = 0.5 * (a + b);
             trial[k] = mid;
-            let e = end(&trial);
+            let e = end_from(k, &trial);
             let short = e.is_finite() && if want_more { e > soc_f } else { e < soc_f };
             if short {
                 a = mid;
@@ -817,7 +856,7 @@ fn land_modal(p: &ModalProblem<'_>, soc0: f64, soc_f: f64, modes: &[usize], f_em
             }
         }
         trial[k] = b;
-        if end(&trial).is_finite() {
+        if end_from(k, &trial).is_finite() {
             f_em_n.copy_from_slice(&trial);
             return Ok(());
         }

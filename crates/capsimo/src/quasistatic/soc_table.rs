@@ -76,6 +76,37 @@ impl SocGridRates {
         levels_scratch: &mut Vec<f64>,
         out: &mut [f64],
     ) {
+        self.fill_stage_impl(em, stage, controls_n, row_len, scale, Some(pad), levels_scratch, out);
+    }
+
+    /// As [`SocGridRates::fill_stage`] without touching the rest of each row (for tables whose
+    /// padding is marked infeasible by its cost, so the increments there are never read).
+    #[allow(clippy::too_many_arguments)]
+    pub fn fill_stage_unpadded(
+        &self,
+        em: &dyn SocMap,
+        stage: &Stage,
+        controls_n: &[f64],
+        row_len: usize,
+        scale: f64,
+        levels_scratch: &mut Vec<f64>,
+        out: &mut [f64],
+    ) {
+        self.fill_stage_impl(em, stage, controls_n, row_len, scale, None, levels_scratch, out);
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn fill_stage_impl(
+        &self,
+        em: &dyn SocMap,
+        stage: &Stage,
+        controls_n: &[f64],
+        row_len: usize,
+        scale: f64,
+        pad: Option<f64>,
+        levels_scratch: &mut Vec<f64>,
+        out: &mut [f64],
+    ) {
         if row_len == 0 {
             return;
         }
@@ -86,7 +117,9 @@ impl SocGridRates {
                 .zip(self.socs.par_iter())
                 .for_each(|(row, &x)| {
                     row[..nu].fill(scale * neutral_rate(em, stage, x));
-                    row[nu..].fill(pad);
+                    if let Some(p) = pad {
+                        row[nu..].fill(p);
+                    }
                 });
             return;
         }
@@ -111,7 +144,9 @@ impl SocGridRates {
             .zip(self.brackets.par_iter().zip(self.socs.par_iter()))
             .for_each(|(row, (b, &x))| {
                 let (head, tail) = row.split_at_mut(nu);
-                tail.fill(pad);
+                if let Some(p) = pad {
+                    tail.fill(p);
+                }
                 let rule = |f: f64, r: f64| idle_rule(em, stage, effective_em_force_n(stage, f), x, r);
                 match *b {
                     None => {
