@@ -21,7 +21,7 @@ use std::time::Instant;
 use capsimo::cycle::DriveCycle;
 use capsimo::map::names;
 use capsimo::model::{BoundModel, ModelFactory, Powertrain};
-use capsimo::optimize::multistate::{optimize_modal, GearChoice, ModalOptimum, ModalSetup, SwitchCosts};
+use capsimo::optimize::multistate::{modal_memory, optimize_modal, GearChoice, ModalOptimum, ModalSetup, SwitchCosts};
 use capsimo::optimize::{optimize_parallel, trace_from_run, DpSetup};
 use capsimo::quasistatic::{stages_from_trace, EmMap, IceMap, Stage};
 use capsimo::sim::{run_cycle, CycleRunOptions};
@@ -52,14 +52,14 @@ fn best_of<T>(mut f: impl FnMut() -> T) -> (f64, T) {
     }
 }
 
-fn report(name: &str, wall: f64, o: &ModalOptimum) {
+fn report(name: &str, wall: f64, o: &ModalOptimum, estimate_working: u64) {
     println!(
         "{name}: {wall:.3} s end to end ({} modes, {:.2e} evaluations): build {:.3} s, backward {:.3} s \
          (fill {:.3}, kernel {:.3}, lines {:.3}, switching {:.3}; phases summed over modes), forward+landing+run {:.3} s",
         o.modes, o.evaluations as f64, o.build_s, o.backward_s, o.fill_s, o.kernel_s, o.lines_s, o.switching_s, o.forward_s
     );
     println!(
-        "    fuel {:.2} g, criterion {:.2} g, soc_f {:.4}, {} starts, {} stops, {} shifts; memory: cost-to-go {:.1} MB, policy {:.1} MB, working {:.1} MB",
+        "    fuel {:.2} g, criterion {:.2} g, soc_f {:.4}, {} starts, {} stops, {} shifts; memory: cost-to-go {:.1} MB, policy {:.1} MB (held), working <= {:.1} MB (estimate)",
         1e3 * o.run.fuel_kg,
         1e3 * o.criterion_kg,
         o.run.soc_final(),
@@ -68,7 +68,7 @@ fn report(name: &str, wall: f64, o: &ModalOptimum) {
         o.shifts,
         o.memory_cost_to_go as f64 / 1e6,
         o.memory_policy as f64 / 1e6,
-        o.memory_working as f64 / 1e6
+        estimate_working as f64 / 1e6
     );
 }
 
@@ -156,8 +156,15 @@ fn main() {
     ];
     for (name, gears, costs) in cases {
         let s = modal(gears, costs, CostStorage::F32);
+        let est = modal_memory(stages.len(), &s).unwrap_or_else(|e| fail(name, e));
         let (t, o) = best_of(|| optimize_modal(&stages, &ice, &em, &s).unwrap_or_else(|e| fail(name, e)));
-        report(name, t, &o);
+        report(name, t, &o, est.working);
+        println!(
+            "    memory estimate before solving: cost-to-go {:.1} MB, policy {:.1} MB (equal to held: {})",
+            est.cost_to_go as f64 / 1e6,
+            est.policy as f64 / 1e6,
+            est.cost_to_go == o.memory_cost_to_go && est.policy == o.memory_policy
+        );
         println!("    ratio to one state: {:.2}x", t / t1);
         let s64 = ModalSetup {
             storage: CostStorage::F64,

@@ -601,7 +601,8 @@ pub struct ModalOptimum {
     pub switching_s: f64,
     /// State-control evaluations of the backward pass.
     pub evaluations: u64,
-    /// Memory of the solve [bytes]: stored cost-to-go, policy, peak working memory.
+    /// Memory of the solve [bytes]: stored cost-to-go and policy (held by the solution), and the
+    /// upper bound on the backward pass's working memory ([`modal_memory`], known before solving).
     pub memory_cost_to_go: u64,
     pub memory_policy: u64,
     pub memory_working: u64,
@@ -707,7 +708,7 @@ pub fn optimize_modal(
         evaluations: stats.evaluations,
         memory_cost_to_go: mem.cost_to_go,
         memory_policy: mem.policy,
-        memory_working: mem.working,
+        memory_working: modal_memory(n, setup).map_or(0, |m| m.working),
     })
 }
 

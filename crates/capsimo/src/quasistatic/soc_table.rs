@@ -6,6 +6,11 @@ use rayon::prelude::*;
 
 use super::{effective_em_force_n, idle_rule, neutral_rate, SocMap, Stage};
 
+/// Least grid socs (table rows) per rayon task of a fill: a row is a few hundred
+/// multiply-adds, too little to be a task of its own (the multi-mode DP fills several
+/// modes in parallel already, the one-state DP still gets several tasks per thread).
+const ROWS_PER_TASK: usize = 48;
+
 /// Where each soc of a fixed grid lies among an f_EM's soc breakpoints,
 /// found once and reused for every stage.
 ///
@@ -115,6 +120,7 @@ impl SocGridRates {
         if stage.gear == 0 {
             out.par_chunks_mut(row_len)
                 .zip(self.socs.par_iter())
+                .with_min_len(ROWS_PER_TASK)
                 .for_each(|(row, &x)| {
                     row[..nu].fill(scale * neutral_rate(em, stage, x));
                     if let Some(p) = pad {
@@ -142,6 +148,7 @@ impl SocGridRates {
         let first = self.first;
         out.par_chunks_mut(row_len)
             .zip(self.brackets.par_iter().zip(self.socs.par_iter()))
+            .with_min_len(ROWS_PER_TASK)
             .for_each(|(row, (b, &x))| {
                 let (head, tail) = row.split_at_mut(nu);
                 if let Some(p) = pad {
