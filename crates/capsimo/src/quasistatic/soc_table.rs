@@ -6,6 +6,11 @@ use rayon::prelude::*;
 
 use super::{effective_em_force_n, idle_rule, neutral_rate, SocMap, Stage};
 
+/// Least grid socs (table rows) per rayon task of a fill: a row is a few hundred
+/// multiply-adds, too little to be a task of its own (the multi-mode DP fills several
+/// modes in parallel already, the one-state DP still gets several tasks per thread).
+const ROWS_PER_TASK: usize = 48;
+
 /// Where each soc of a fixed grid lies among an f_EM's soc breakpoints,
 /// found once and reused for every stage.
 ///
@@ -76,6 +81,37 @@ impl SocGridRates {
         levels_scratch: &mut Vec<f64>,
         out: &mut [f64],
     ) {
+        self.fill_stage_impl(em, stage, controls_n, row_len, scale, Some(pad), levels_scratch, out);
+    }
+
+    /// As [`SocGridRates::fill_stage`] without touching the rest of each row (for tables whose
+    /// padding is marked infeasible by its cost, so the increments there are never read).
+    #[allow(clippy::too_many_arguments)]
+    pub fn fill_stage_unpadded(
+        &self,
+        em: &dyn SocMap,
+        stage: &Stage,
+        controls_n: &[f64],
+        row_len: usize,
+        scale: f64,
+        levels_scratch: &mut Vec<f64>,
+        out: &mut [f64],
+    ) {
+        self.fill_stage_impl(em, stage, controls_n, row_len, scale, None, levels_scratch, out);
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn fill_stage_impl(
+        &self,
+        em: &dyn SocMap,
+        stage: &Stage,
+        controls_n: &[f64],
+        row_len: usize,
+        scale: f64,
+        pad: Option<f64>,
+        levels_scratch: &mut Vec<f64>,
+        out: &mut [f64],
+    ) {
         if row_len == 0 {
             return;
         }
@@ -84,9 +120,12 @@ impl SocGridRates {
         if stage.gear == 0 {
             out.par_chunks_mut(row_len)
                 .zip(self.socs.par_iter())
+                .with_min_len(ROWS_PER_TASK)
                 .for_each(|(row, &x)| {
                     row[..nu].fill(scale * neutral_rate(em, stage, x));
-                    row[nu..].fill(pad);
+                    if let Some(p) = pad {
+                        row[nu..].fill(p);
+                    }
                 });
             return;
         }
@@ -109,9 +148,12 @@ impl SocGridRates {
         let first = self.first;
         out.par_chunks_mut(row_len)
             .zip(self.brackets.par_iter().zip(self.socs.par_iter()))
+            .with_min_len(ROWS_PER_TASK)
             .for_each(|(row, (b, &x))| {
                 let (head, tail) = row.split_at_mut(nu);
-                tail.fill(pad);
+                if let Some(p) = pad {
+                    tail.fill(p);
+                }
                 let rule = |f: f64, r: f64| idle_rule(em, stage, effective_em_force_n(stage, f), x, r);
                 match *b {
                     None => {
