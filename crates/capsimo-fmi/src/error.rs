@@ -43,9 +43,19 @@ pub enum FmiError {
         log: Vec<String>,
     },
     /// The FMU ended the simulation itself (fmi2DoStep returned fmi2Discard
-    /// and fmi2Terminated is true) at its last successful time `time_s`.
-    #[error("FMU '{fmu}' ended the simulation itself at t = {time_s} s (fmi2DoStep returned fmi2Discard with fmi2Terminated = true){}", log_suffix(log))]
+    /// and fmi2Terminated is true; FMI 3.0 and Model Exchange: terminateSimulation)
+    /// at its last successful time `time_s`.
+    #[error("FMU '{fmu}' ended the simulation itself at t = {time_s} s (fmi2DoStep returned fmi2Discard with fmi2Terminated = true, or terminateSimulation = true){}", log_suffix(log))]
     Terminated { fmu: String, time_s: f64, log: Vec<String> },
+    /// A failure of a Model Exchange FMU that is not one call's status: a
+    /// step the FMU kept discarding, an event iteration that does not converge.
+    #[error("FMU '{fmu}': {message} at t = {time_s} s{}", log_suffix(log))]
+    Model {
+        fmu: String,
+        message: String,
+        time_s: f64,
+        log: Vec<String>,
+    },
     /// A variable name that the FMU does not have.
     #[error("FMU '{fmu}' has no variable named '{name}'")]
     UnknownVariable { fmu: String, name: String },

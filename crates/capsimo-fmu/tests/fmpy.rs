@@ -105,7 +105,7 @@ fn check_source(py: &Path, source: &str, input_csv: &str, stop: f64, step: f64, 
         start_s: 0.0,
         stop_s: stop,
         step_s: step,
-        variable_steps: fmu.co_simulation().can_handle_variable_communication_step_size,
+        variable_steps: fmu.capabilities().can_handle_variable_communication_step_size,
     };
     let inputs = Inputs {
         table: &table,

@@ -26,7 +26,7 @@ fn export(dir: &std::path::Path, source: &str) -> PathBuf {
 fn exported_fmu_matches_the_model_bit_for_bit() {
     let dir = tempfile::tempdir().unwrap();
     let fmu = Fmu::open(export(dir.path(), "test:first-order")).unwrap();
-    assert!(fmu.co_simulation().can_get_and_set_fmu_state);
+    assert!(fmu.capabilities().can_get_and_set_fmu_state);
     let mut a = fmu.instantiate(&InstanceOptions::default()).unwrap();
     let mut b = FirstOrderVehicle::new();
     assert_eq!(a.signals().len(), b.signals().len());
@@ -230,7 +230,7 @@ fn exported_parallel_hev_matches_the_builtin_bit_for_bit() {
         }
     }
     // fmi2GetFMUstate / fmi2SetFMUstate replay the same trajectory exactly.
-    assert!(fmu.co_simulation().can_get_and_set_fmu_state);
+    assert!(fmu.capabilities().can_get_and_set_fmu_state);
     let snap = a.save_state().unwrap();
     let run = |a: &mut capsimo_fmi::FmuInstance| -> Vec<u64> {
         (0..20)

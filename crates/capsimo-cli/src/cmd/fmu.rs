@@ -217,7 +217,7 @@ fn info(path: &Path, in_process: bool) -> Result<()> {
             );
         }
     }
-    if md.has_model_exchange {
+    if md.has_model_exchange() {
         println!("model exchange: yes (not used by capsimo)");
     }
     let de = md.default_experiment;
