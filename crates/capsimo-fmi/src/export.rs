@@ -2,6 +2,7 @@
 //! GUID from its identity, and the .fmu archive (the capsimo-fmu shared
 //! library, the description, and `resources/` naming the model it holds).
 
+use crate::description::FmiVersion;
 use crate::{FmiError, Result};
 use capsimo::model::{Causality, DynamicModel};
 use sha2::{Digest, Sha256};
@@ -36,6 +37,8 @@ pub struct ExportOptions {
     pub library: PathBuf,
     /// The .fmu to write.
     pub out: PathBuf,
+    /// FMI 2.0 or FMI 3.0 (the same library serves both).
+    pub version: FmiVersion,
 }
 
 /// What an export produced.
@@ -60,8 +63,16 @@ pub fn model_identifier(source: &str) -> String {
 /// GUID of an exported model: a SHA-256 of the source, the model identity,
 /// the vehicle file and the generated variable list, written as a UUID.
 pub fn guid(source: &str, model: &dyn DynamicModel, vehicle_toml: Option<&str>) -> String {
+    guid_for(source, model, vehicle_toml, FmiVersion::V2)
+}
+
+/// The GUID (FMI 2.0) or instantiation token (FMI 3.0) of an exported model.
+pub fn guid_for(source: &str, model: &dyn DynamicModel, vehicle_toml: Option<&str>, version: FmiVersion) -> String {
     let id = model.identity();
     let mut h = Sha256::new();
+    if version == FmiVersion::V3 {
+        h.update(b"fmi3\0");
+    }
     for part in [
         source,
         &id.name,
@@ -118,6 +129,31 @@ pub fn model_description_xml(
     guid: &str,
     identifier: &str,
 ) -> Result<String> {
+    model_description_for(source, model, guid, identifier, FmiVersion::V2)
+}
+
+/// The name of the independent variable of an FMI 3.0 export (`time`, unless a signal has that name).
+pub fn independent_name(model: &dyn DynamicModel) -> String {
+    let mut name = "time".to_string();
+    while model.signals().iter().any(|s| s.name == name) {
+        name.insert(0, '_');
+    }
+    name
+}
+
+/// modelDescription.xml of FMI `version` for `model`: FMI 2.0 ScalarVariables
+/// of type Real, or FMI 3.0 Float64 variables plus the independent variable
+/// (value reference = the number of signals).
+pub fn model_description_for(
+    source: &str,
+    model: &mut dyn DynamicModel,
+    guid: &str,
+    identifier: &str,
+    version: FmiVersion,
+) -> Result<String> {
+    if version == FmiVersion::V3 {
+        return model_description3(source, model, guid, identifier);
+    }
     let export_err = |message: String| FmiError::Export {
         model: source.to_string(),
         message,
@@ -221,6 +257,100 @@ pub fn model_description_xml(
     Ok(x)
 }
 
+fn model_description3(source: &str, model: &mut dyn DynamicModel, guid: &str, identifier: &str) -> Result<String> {
+    let export_err = |message: String| FmiError::Export {
+        model: source.to_string(),
+        message,
+    };
+    model
+        .reset()
+        .map_err(|e| export_err(format!("reset failed: {}", e.0)))?;
+    let signals = model.signals().to_vec();
+    let mut units: Vec<&str> = signals
+        .iter()
+        .map(|s| s.unit.as_str())
+        .filter(|u| !u.is_empty())
+        .chain(["s"])
+        .collect();
+    units.sort_unstable();
+    units.dedup();
+    let mut x = String::new();
+    x.push_str("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
+    x.push_str(&format!(
+        "<fmiModelDescription fmiVersion=\"3.0\" modelName=\"{}\" instantiationToken=\"{}\" description=\"capsimo model {}\" \
+         generationTool=\"capsimo {}\" variableNamingConvention=\"flat\">\n",
+        xml_escape(source),
+        xml_escape(guid),
+        xml_escape(source),
+        env!("CARGO_PKG_VERSION")
+    ));
+    x.push_str(&format!(
+        "  <CoSimulation modelIdentifier=\"{identifier}\" canHandleVariableCommunicationStepSize=\"true\" \
+         canGetAndSetFMUState=\"{}\" canSerializeFMUState=\"false\" canBeInstantiatedOnlyOncePerProcess=\"false\" \
+         hasEventMode=\"false\"/>\n",
+        model.can_save_state()
+    ));
+    x.push_str("  <UnitDefinitions>\n");
+    for u in &units {
+        x.push_str(&format!("    <Unit name=\"{}\"/>\n", xml_escape(u)));
+    }
+    x.push_str("  </UnitDefinitions>\n  <ModelVariables>\n");
+    x.push_str(&format!(
+        "    <Float64 name=\"{}\" valueReference=\"{}\" causality=\"independent\" variability=\"continuous\" unit=\"s\"/>\n",
+        xml_escape(&independent_name(model)),
+        signals.len()
+    ));
+    let mut outputs = Vec::new();
+    for (i, s) in signals.iter().enumerate() {
+        let unit = if s.unit.is_empty() {
+            String::new()
+        } else {
+            format!(" unit=\"{}\"", xml_escape(&s.unit))
+        };
+        let start = |v: Option<f64>| -> Result<f64> {
+            match v {
+                Some(v) => Ok(v),
+                None => model
+                    .get(i)
+                    .map_err(|e| export_err(format!("cannot read start of '{}': {}", s.name, e.0))),
+            }
+        };
+        let attrs = match s.causality {
+            Causality::Input => format!(
+                "causality=\"input\" variability=\"continuous\" start=\"{}\"",
+                real_text(start(s.start)?)
+            ),
+            Causality::Parameter => format!(
+                "causality=\"parameter\" variability=\"fixed\" initial=\"exact\" start=\"{}\"",
+                real_text(start(s.start)?)
+            ),
+            Causality::Output => {
+                outputs.push(i);
+                "causality=\"output\" variability=\"continuous\" initial=\"calculated\"".to_string()
+            }
+            Causality::Local => "causality=\"local\" variability=\"continuous\" initial=\"calculated\"".to_string(),
+        };
+        let desc = if s.description.is_empty() {
+            String::new()
+        } else {
+            format!(" description=\"{}\"", xml_escape(&s.description))
+        };
+        x.push_str(&format!(
+            "    <Float64 name=\"{}\" valueReference=\"{i}\"{desc} {attrs}{unit}/>\n",
+            xml_escape(&s.name)
+        ));
+    }
+    x.push_str("  </ModelVariables>\n  <ModelStructure>\n");
+    for k in &outputs {
+        x.push_str(&format!("    <Output valueReference=\"{k}\"/>\n"));
+    }
+    for k in &outputs {
+        x.push_str(&format!("    <InitialUnknown valueReference=\"{k}\"/>\n"));
+    }
+    x.push_str("  </ModelStructure>\n</fmiModelDescription>\n");
+    Ok(x)
+}
+
 /// Build the model named by `opts.source` and write the .fmu.
 pub fn export_fmu(opts: &ExportOptions) -> Result<ExportSummary> {
     let export_err = |message: String| FmiError::Export {
@@ -244,8 +374,8 @@ pub fn export_fmu(opts: &ExportOptions) -> Result<ExportSummary> {
         .unwrap_or_else(|| opts.source.clone());
     let mut model = crate::models::resolve(&opts.source, vehicle_text.as_deref(), &origin)?;
     let identifier = model_identifier(&opts.source);
-    let guid = guid(&opts.source, model.as_ref(), vehicle_text.as_deref());
-    let xml = model_description_xml(&opts.source, model.as_mut(), &guid, &identifier)?;
+    let guid = guid_for(&opts.source, model.as_ref(), vehicle_text.as_deref(), opts.version);
+    let xml = model_description_for(&opts.source, model.as_mut(), &guid, &identifier, opts.version)?;
     let resource = ModelResource {
         model: opts.source.clone(),
         guid: guid.clone(),
@@ -259,7 +389,10 @@ pub fn export_fmu(opts: &ExportOptions) -> Result<ExportSummary> {
             data: xml.into_bytes(),
         },
         crate::archive::Entry::File {
-            name: format!("binaries/{}/{identifier}.so", crate::import::PLATFORM),
+            name: format!(
+                "binaries/{}/{identifier}.so",
+                crate::import::platform_folder(opts.version)
+            ),
             path: opts.library.clone(),
         },
         crate::archive::Entry::Bytes {

@@ -28,5 +28,7 @@ pub mod models;
 pub mod simulate;
 #[cfg(feature = "slave")]
 pub mod slave;
+#[cfg(feature = "slave")]
+pub mod slave3;
 pub mod testmodel;
 pub mod worker;

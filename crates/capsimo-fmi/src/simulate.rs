@@ -21,7 +21,17 @@
 //!
 //! **Self-termination**: when fmi2DoStep returns fmi2Discard and the FMU says
 //! fmi2Terminated, the last row is its fmi2LastSuccessfulTime and the run
-//! ends normally. Any other failure ends the run with the rows so far.
+//! ends normally; an FMI 3.0 FMU that sets terminateSimulation ends the run
+//! after the row of that step (with fmi3Discard at its lastSuccessfulTime).
+//! Any other failure ends the run with the rows so far.
+//!
+//! **FMI 3.0** (FMPy's `simulateCS` for fmi3): with early return allowed, a
+//! step that returns early ends at its lastSuccessfulTime, the row is written
+//! there and the next step starts from it; with Event Mode used, the inputs
+//! are applied before each step with their values before any jump, and after
+//! a step that reports eventHandlingNeeded or ends at an input event the FMU
+//! goes through Event Mode (the inputs after the jump, the discrete-state
+//! update, Step Mode) and a second row is written at that time.
 //!
 //! **Output CSV**: `time`, then one column per recorded variable, one row at
 //! `t_0` and one after every step; reals in shortest round-trip form,
@@ -304,6 +314,18 @@ pub trait Slave {
     fn set_values(&mut self, values: &[(usize, f64)]) -> Result<()>;
     /// Read these signals into `out` (cleared first).
     fn get_values(&mut self, signals: &[usize], out: &mut Vec<f64>) -> Result<()>;
+    /// FMI 3.0 with Event Mode: whether the last step reported eventHandlingNeeded.
+    fn event_pending(&self) -> bool {
+        false
+    }
+    /// FMI 3.0 with Event Mode: Event Mode with `inputs`, the discrete-state
+    /// update, Step Mode; true when the FMU asked to end the simulation.
+    fn handle_event(&mut self, _inputs: &[(usize, f64)]) -> Result<bool> {
+        Err(FmiError::Input {
+            origin: self.slave_name(),
+            message: "this FMU instance does not use Event Mode".into(),
+        })
+    }
 }
 
 impl Slave for FmuInstance {
@@ -342,6 +364,14 @@ impl Slave for FmuInstance {
         }
         Ok(())
     }
+
+    fn event_pending(&self) -> bool {
+        FmuInstance::event_pending(self)
+    }
+
+    fn handle_event(&mut self, inputs: &[(usize, f64)]) -> Result<bool> {
+        FmuInstance::handle_event(self, inputs)
+    }
 }
 
 /// The experiment: start, stop and communication step [s], and whether the
@@ -352,6 +382,8 @@ pub struct Experiment {
     pub stop_s: f64,
     pub step_s: f64,
     pub variable_steps: bool,
+    /// FMI 3.0: the instance uses Event Mode (FMPy's `use_event_mode`).
+    pub event_mode: bool,
 }
 
 /// Inputs: table column j goes to signal `signals[j]`, read with `modes[j]`;
@@ -406,6 +438,7 @@ pub fn simulate(
         stop_s: stop,
         step_s: h,
         variable_steps,
+        event_mode,
     } = *exp;
     if !(h.is_finite() && h > 0.0) {
         return Err(bad(format!("the step {h} s must be positive")));
@@ -464,6 +497,8 @@ pub fn simulate(
         return Ok(run(rows, RunEnd::Failed(e)));
     }
     let mut n_steps: u64 = 0;
+    // FMI 3.0 with Event Mode: the inputs were set in the last Event Mode.
+    let mut input_applied = false;
     let end = loop {
         if time > stop || isclose(time, stop) {
             break RunEnd::Completed;
@@ -481,11 +516,15 @@ pub fn simulate(
                 break RunEnd::GridEnd { at_s: time };
             }
         }
-        if let Err(e) = apply(slave, time, true) {
-            break RunEnd::Failed(e);
+        let input_event = isclose(next, next_ev);
+        if !input_applied {
+            if let Err(e) = apply(slave, time, !event_mode) {
+                break RunEnd::Failed(e);
+            }
         }
         match slave.step_to(next) {
-            Ok(StepEnd::Done) => time = next,
+            // The time reached: `next`, or earlier after an early return.
+            Ok(StepEnd::Done) => time = slave.now_s(),
             Ok(StepEnd::Terminated { at_s }) => {
                 break match sample(slave, at_s, &mut rows) {
                     Ok(()) => RunEnd::Terminated { at_s },
@@ -496,6 +535,27 @@ pub fn simulate(
         }
         if let Err(e) = sample(slave, time, &mut rows) {
             break RunEnd::Failed(e);
+        }
+        input_applied = false;
+        if event_mode && (input_event || slave.event_pending()) {
+            let mut after = Vec::new();
+            if let Some(inp) = input {
+                for (j, (&s, &m)) in inp.signals.iter().zip(inp.modes).enumerate() {
+                    after.push((s, inp.table.value(j, time, m, true)));
+                }
+            }
+            match slave.handle_event(&after) {
+                Ok(terminate) => {
+                    if let Err(e) = sample(slave, time, &mut rows) {
+                        break RunEnd::Failed(e);
+                    }
+                    if terminate {
+                        break RunEnd::Terminated { at_s: time };
+                    }
+                }
+                Err(e) => break RunEnd::Failed(e),
+            }
+            input_applied = true;
         }
         if isclose(time, next_regular) {
             n_steps += 1;

@@ -15,7 +15,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
-enum Mode {
+pub(crate) enum Mode {
     Instantiated,
     Initialization,
     Stepping,
@@ -24,37 +24,47 @@ enum Mode {
     Failed,
 }
 
-struct Slave {
-    model: Box<dyn DynamicModel>,
-    instance: CString,
-    logger: Option<Fmi2CallbackLogger>,
-    env: Fmi2ComponentEnvironment,
-    logging_on: bool,
-    mode: Mode,
-    /// FMU time of model time 0 (fmi2SetupExperiment's startTime).
-    start_time_s: f64,
+/// The importer's logger: FMI 2.0's variadic one or FMI 3.0's.
+#[derive(Clone, Copy)]
+pub(crate) enum Logger {
+    V2(Option<Fmi2CallbackLogger>),
+    V3(Option<crate::ffi::Fmi3LogMessage>),
+}
+
+pub(crate) struct Slave {
+    pub(crate) model: Box<dyn DynamicModel>,
+    pub(crate) instance: CString,
+    pub(crate) logger: Logger,
+    pub(crate) env: Fmi2ComponentEnvironment,
+    pub(crate) logging_on: bool,
+    pub(crate) mode: Mode,
+    /// FMU time of model time 0 (the setup's startTime).
+    pub(crate) start_time_s: f64,
     /// Values set before initialization ended, re-applied after the model's reset.
-    pending: Vec<(usize, f64)>,
+    pub(crate) pending: Vec<(usize, f64)>,
 }
 
-struct Snapshot {
-    saved: SavedState,
-    mode: Mode,
-    start_time_s: f64,
+pub(crate) struct Snapshot {
+    pub(crate) saved: SavedState,
+    pub(crate) mode: Mode,
+    pub(crate) start_time_s: f64,
 }
 
-type CallResult = Result<Fmi2Status, (Fmi2Status, String)>;
+pub(crate) type CallResult = Result<Fmi2Status, (Fmi2Status, String)>;
 
 impl Slave {
-    fn log(&self, status: Fmi2Status, category: &str, message: &str) {
-        log_to(self.logger, self.env, &self.instance, status, category, message);
+    pub(crate) fn log(&self, status: Fmi2Status, category: &str, message: &str) {
+        match self.logger {
+            Logger::V2(l) => log_to(l, self.env, &self.instance, status, category, message),
+            Logger::V3(l) => log3_to(l, self.env, status, category, message),
+        }
     }
 
-    fn now_s(&self) -> f64 {
+    pub(crate) fn now_s(&self) -> f64 {
         self.start_time_s + self.model.time()
     }
 
-    fn signal(&self, vr: Fmi2ValueReference) -> Result<usize, (Fmi2Status, String)> {
+    pub(crate) fn signal(&self, vr: Fmi2ValueReference) -> Result<usize, (Fmi2Status, String)> {
         let i = vr as usize;
         if i < self.model.signals().len() {
             Ok(i)
@@ -63,7 +73,7 @@ impl Slave {
         }
     }
 
-    fn set_real(&mut self, vr: Fmi2ValueReference, value: f64) -> CallResult {
+    pub(crate) fn set_real(&mut self, vr: Fmi2ValueReference, value: f64) -> CallResult {
         let i = self.signal(vr)?;
         let info = &self.model.signals()[i];
         if !info.causality.settable() {
@@ -120,8 +130,22 @@ fn log_to(
     };
 }
 
+/// Send one message to an FMI 3.0 importer's logger, if it gave one.
+fn log3_to(
+    logger: Option<crate::ffi::Fmi3LogMessage>,
+    env: Fmi2ComponentEnvironment,
+    status: Fmi2Status,
+    category: &str,
+    message: &str,
+) {
+    let Some(logger) = logger else { return };
+    let cat = CString::new(category.replace('\0', " ")).unwrap_or_default();
+    let msg = CString::new(message.replace('\0', " ")).unwrap_or_default();
+    logger(env, status, cat.as_ptr(), msg.as_ptr());
+}
+
 /// Run `f` on the slave behind `c`, catching panics; errors are logged and returned as their status.
-fn with_slave(c: Fmi2Component, function: &str, f: impl FnOnce(&mut Slave) -> CallResult) -> Fmi2Status {
+pub(crate) fn with_slave(c: Fmi2Component, function: &str, f: impl FnOnce(&mut Slave) -> CallResult) -> Fmi2Status {
     if c.is_null() {
         return FMI2_ERROR;
     }
@@ -150,7 +174,7 @@ fn with_slave(c: Fmi2Component, function: &str, f: impl FnOnce(&mut Slave) -> Ca
 ///
 /// # Safety
 /// `p` must point to `n` valid elements when `n > 0`.
-unsafe fn slice<'a, T>(p: *const T, n: usize) -> Result<&'a [T], (Fmi2Status, String)> {
+pub(crate) unsafe fn slice<'a, T>(p: *const T, n: usize) -> Result<&'a [T], (Fmi2Status, String)> {
     if n == 0 {
         Ok(&[])
     } else if p.is_null() {
@@ -165,7 +189,7 @@ unsafe fn slice<'a, T>(p: *const T, n: usize) -> Result<&'a [T], (Fmi2Status, St
 ///
 /// # Safety
 /// `p` must point to `n` writable elements when `n > 0`.
-unsafe fn slice_mut<'a, T>(p: *mut T, n: usize) -> Result<&'a mut [T], (Fmi2Status, String)> {
+pub(crate) unsafe fn slice_mut<'a, T>(p: *mut T, n: usize) -> Result<&'a mut [T], (Fmi2Status, String)> {
     if n == 0 {
         Ok(&mut [])
     } else if p.is_null() {
@@ -202,6 +226,11 @@ fn resource_dir(uri: &str) -> Option<PathBuf> {
 fn build_model(resource_uri: &str, guid: &str) -> Result<Box<dyn DynamicModel>, String> {
     let dir =
         resource_dir(resource_uri).ok_or_else(|| format!("fmuResourceLocation '{resource_uri}' is not a file: URI"))?;
+    build_model_in(&dir, guid)
+}
+
+/// Make the model from the resources folder `dir` (FMI 3.0 passes it as a path).
+pub(crate) fn build_model_in(dir: &std::path::Path, guid: &str) -> Result<Box<dyn DynamicModel>, String> {
     let path = dir.join(MODEL_FILE);
     let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     let res: ModelResource = toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -226,7 +255,7 @@ fn build_model(resource_uri: &str, guid: &str) -> Result<Box<dyn DynamicModel>, 
     crate::models::resolve(&res.model, vehicle.as_deref(), &origin).map_err(|e| e.to_string())
 }
 
-fn text(p: Fmi2String) -> String {
+pub(crate) fn text(p: Fmi2String) -> String {
     if p.is_null() {
         String::new()
     } else {
@@ -288,7 +317,7 @@ pub unsafe extern "C" fn fmi2Instantiate(
             let slave = Slave {
                 model,
                 instance: instance.clone(),
-                logger,
+                logger: Logger::V2(logger),
                 env,
                 logging_on: logging_on != 0,
                 mode: Mode::Instantiated,
@@ -444,7 +473,7 @@ pub unsafe extern "C" fn fmi2SetReal(
     })
 }
 
-fn no_variables(c: Fmi2Component, function: &str, nvr: usize, kind: &str) -> Fmi2Status {
+pub(crate) fn no_variables(c: Fmi2Component, function: &str, nvr: usize, kind: &str) -> Fmi2Status {
     with_slave(c, function, |_| {
         if nvr == 0 {
             Ok(FMI2_OK)
@@ -580,7 +609,7 @@ pub unsafe extern "C" fn fmi2FreeFMUstate(c: Fmi2Component, state: *mut Fmi2FmuS
     })
 }
 
-fn unsupported(c: Fmi2Component, function: &str, what: &str) -> Fmi2Status {
+pub(crate) fn unsupported(c: Fmi2Component, function: &str, what: &str) -> Fmi2Status {
     with_slave(c, function, |_| Err((FMI2_ERROR, format!("not supported: {what}"))))
 }
 

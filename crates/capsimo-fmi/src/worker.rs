@@ -12,21 +12,36 @@
 //! Protocol, one request line and one reply line each:
 //! `set I V` → `ok`; `get I` → `ok V`; `step DT` → `ok T`;
 //! `stepto T N I1 V1 .. IN VN M J1 .. JM` (set N values, step to the
-//! communication point T, read M signals) → `ok T Y1 .. YM` or, when the FMU
-//! ended the simulation itself, `end T Y1 .. YM`; `getm J1 ..` → `ok Y1 ..`;
-//! `reset` → `ok`; `save` → `ok ID`; `restore ID` → `ok T`; `free ID` → `ok`;
-//! `quit`. Times T are absolute FMU times. Failures reply `err MESSAGE`; a
-//! `step` that the FMU ended replies `end T MESSAGE`. On start the worker
-//! writes `stage open` and `stage instantiate` before those phases, then
-//! `ready N` (N signals) or `err MESSAGE`. Reals are written in shortest
-//! round-trip form, so values cross the pipe exactly.
+//! communication point T, read M signals) → `ok T E Y1 .. YM` (E: 1 when an
+//! FMI 3.0 FMU in Event Mode asked for event handling, else 0; T earlier than
+//! asked after an early return) or, when the FMU ended the simulation itself,
+//! `end T E Y1 .. YM`; `event N I1 V1 ..` (Event Mode with these inputs) →
+//! `ok F TE` (F: 1 when the FMU asked to terminate; TE its next time event or
+//! `-`); `advance T` (Model Exchange: integrate to T, stop at a state or
+//! step event) → `ok T S P F TE` (state event, step event, terminate flags);
+//! `setm N I1 V1 ..` → `ok`; `getm J1 ..` → `ok Y1 ..`; `settle JSON`
+//! (map generation: one grid point's settle loop, see
+//! `capsimo::simplify::chain`) → `ok JSON`; `reset` → `ok`; `save` → `ok ID`;
+//! `restore ID` → `ok T`; `free ID` → `ok`; `quit`. Times T are absolute FMU
+//! times. Failures reply `err MESSAGE`; a `step` that the FMU ended replies
+//! `end T MESSAGE`. On start the worker writes `stage open` and `stage
+//! instantiate` before those phases, then `ready N` (N signals) or `err
+//! MESSAGE`. Reals are written in shortest round-trip form, so values cross
+//! the pipe exactly.
 
-use crate::import::{fingerprint_of, identity_for, read_description, signals_of, StepEnd, UNPACK_PREFIX};
-use crate::simulate::Slave;
-use crate::{FmiError, Fmu, InstanceOptions, Result};
-use capsimo::model::{
-    DynamicModel, InterfaceSpec, ModelError, ModelFactory, ModelIdentity, ModelResult, SavedState, SignalInfo,
+use crate::ffi::Interface;
+use crate::import::{
+    check_simulable, check_spec_scalars, fingerprint_of, identity_for, read_description, signals_of, StepEnd,
+    UNPACK_PREFIX,
 };
+use crate::me::{Advance, MeInstance, MeSlave, SolverKind, SolverOptions};
+use crate::simulate::Slave;
+use crate::{FmiError, Fmu, FmuInstance, InstanceOptions, OpenOptions, Result};
+use capsimo::model::{
+    BoundModel, DynamicModel, InterfaceSpec, ModelError, ModelFactory, ModelIdentity, ModelResult, RemoteLoop,
+    SavedState, SignalInfo,
+};
+use capsimo::simplify::chain::Settler;
 use std::cell::RefCell;
 use std::collections::HashMap;
 use std::fmt::Write as _;
@@ -46,6 +61,13 @@ pub struct WorkerOptions {
     pub stop_time_s: Option<f64>,
     /// fmi2SetupExperiment's tolerance.
     pub tolerance: Option<f64>,
+    /// The interface to instantiate (default: Co-Simulation when the FMU has it).
+    pub interface: Option<Interface>,
+    /// FMI 3.0 co-simulation: earlyReturnAllowed and eventModeUsed.
+    pub early_return_allowed: bool,
+    pub event_mode_used: bool,
+    /// Model exchange: the integrator.
+    pub solver: SolverOptions,
 }
 
 impl WorkerOptions {
@@ -54,6 +76,26 @@ impl WorkerOptions {
         for (n, v) in &self.starts {
             a.push("--start".to_string());
             a.push(format!("{n}={v:?}"));
+        }
+        match self.interface {
+            Some(Interface::ModelExchange) => a.extend(["--interface".to_string(), "me".to_string()]),
+            Some(Interface::CoSimulation) => a.extend(["--interface".to_string(), "cs".to_string()]),
+            None => {}
+        }
+        if self.early_return_allowed {
+            a.push("--early-return".into());
+        }
+        if self.event_mode_used {
+            a.push("--event-mode".into());
+        }
+        if self.solver.kind == SolverKind::Rk4 {
+            a.extend(["--solver".to_string(), "rk4".to_string()]);
+        }
+        if let Some(r) = self.solver.rtol {
+            a.extend(["--rtol".to_string(), format!("{r:?}")]);
+        }
+        if let Some(h) = self.solver.step_s {
+            a.extend(["--solver-step".to_string(), format!("{h:?}")]);
         }
         for (flag, v) in [
             ("--start-time", self.start_time_s),
@@ -68,15 +110,127 @@ impl WorkerOptions {
         a
     }
 
-    fn instance_options(&self) -> InstanceOptions {
+    /// The options of an instance in this process.
+    pub fn instance_options(&self) -> InstanceOptions {
         InstanceOptions {
             starts: self.starts.clone(),
             start_time_s: self.start_time_s,
             stop_time_s: self.stop_time_s,
             tolerance: self.tolerance,
+            early_return_allowed: self.early_return_allowed,
+            event_mode_used: self.event_mode_used,
+            solver: self.solver,
             ..Default::default()
         }
     }
+}
+
+/// The instance a worker serves: as it was made, or bound to a spec for
+/// map generation's settle loop (then only the model's own calls remain).
+enum Served {
+    Cs(Box<FmuInstance>),
+    Me(Box<MeInstance>),
+    /// Bound for the settle loop; the start time of its clock [s].
+    Bound(Box<BoundModel>, f64),
+    /// Only while changing from one to another.
+    Empty,
+}
+
+impl Served {
+    fn model(&mut self) -> &mut dyn DynamicModel {
+        match self {
+            Served::Cs(m) => m.as_mut(),
+            Served::Me(m) => m.as_mut(),
+            Served::Bound(b, _) => b.model_mut(),
+            Served::Empty => unreachable_model(),
+        }
+    }
+    fn model_ref(&self) -> &dyn DynamicModel {
+        match self {
+            Served::Cs(m) => m.as_ref(),
+            Served::Me(m) => m.as_ref(),
+            Served::Bound(b, _) => b.model(),
+            Served::Empty => unreachable_model(),
+        }
+    }
+    /// The start time of the model's clock [s].
+    fn t0(&self) -> f64 {
+        match self {
+            Served::Bound(_, t0) => *t0,
+            _ => self.now_s() - self.model_ref().time(),
+        }
+    }
+    fn now_s(&self) -> f64 {
+        match self {
+            Served::Cs(m) => m.now_s(),
+            Served::Me(m) => m.now_s(),
+            Served::Bound(b, t0) => t0 + b.time(),
+            Served::Empty => f64::NAN,
+        }
+    }
+    fn terminated_at(&self) -> Option<f64> {
+        let t0 = self.t0();
+        self.model_ref().terminated().map(|t| t + t0)
+    }
+    fn get_values(&mut self, sigs: &[usize], out: &mut Vec<f64>) -> Result<()> {
+        match self {
+            Served::Cs(m) => m.get_values(sigs, out),
+            Served::Me(m) => MeSlave::get_values(m.as_mut(), sigs, out),
+            other => {
+                out.clear();
+                for &s in sigs {
+                    out.push(other.model_ref().get(s).map_err(|e| FmiError::Worker {
+                        fmu: String::new(),
+                        message: e.0,
+                    })?);
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+/// `Served::Empty` exists only inside [`settle_request`], which never leaves it behind.
+fn unreachable_model() -> ! {
+    panic!("worker: the served instance was lost while it was being bound")
+}
+
+/// `settle-setup JSON` and `settle JSON`: bind the instance to the spec of the
+/// setup (once), then run one settle request of map generation next to it.
+/// The reply of `settle` is `ok T TERM JSON` (the time after it, the time the
+/// FMU ended the simulation or `-`, and the reply of the settle loop).
+fn settle_request(
+    inst: &mut Served,
+    settler: &mut Option<Settler>,
+    kind: &str,
+    json: &str,
+) -> std::result::Result<String, String> {
+    if kind == "settle-setup" {
+        let setup: capsimo::simplify::chain::SettleSetup =
+            serde_json::from_str(json).map_err(|e| format!("settle-setup: {e}"))?;
+        let spec = setup.spec.clone();
+        if !matches!(inst, Served::Bound(..)) {
+            let t0 = inst.t0();
+            let model: Box<dyn DynamicModel> = match std::mem::replace(inst, Served::Empty) {
+                Served::Cs(m) => m,
+                Served::Me(m) => m,
+                Served::Bound(..) | Served::Empty => return Err("worker: nothing to bind".into()),
+            };
+            *inst = Served::Bound(Box::new(BoundModel::new(model, &spec).map_err(|e| e.to_string())?), t0);
+        }
+        *settler = Some(Settler::new(setup).map_err(|e| e.to_string())?);
+        return Ok("ok".to_string());
+    }
+    let (Served::Bound(bound, t0), Some(s)) = (&mut *inst, settler.as_mut()) else {
+        return Err("settle before settle-setup".into());
+    };
+    let reply = s.run_json(bound, json).map_err(|e| e.to_string())?;
+    let term = bound.terminated().map(|t| t + *t0);
+    Ok(format!("ok {:?} {} {reply}", *t0 + bound.time(), next_event_text(term)))
+}
+
+fn next_event_text(t: Option<f64>) -> String {
+    t.map_or_else(|| "-".to_string(), |t| format!("{t:?}"))
 }
 
 fn say(output: &mut impl Write, line: &str) -> Result<()> {
@@ -111,13 +265,19 @@ pub fn serve(
 ) -> std::result::Result<(), ServeError> {
     let io = |e: std::io::Error| FmiError::io("worker stdout", e);
     say(&mut output, "stage open")?;
-    let fmu = match unpack_dir {
-        Some(d) => Fmu::open_into(fmu_path, d),
-        None => Fmu::open(fmu_path),
-    };
+    let fmu = Fmu::open_with(
+        fmu_path,
+        &OpenOptions {
+            interface: opts.interface,
+            unpack_dir,
+        },
+    );
     let opened = fmu.and_then(|fmu| {
         say(&mut output, "stage instantiate")?;
-        fmu.instantiate(&opts.instance_options())
+        Ok(match fmu.interface() {
+            Interface::CoSimulation => Served::Cs(Box::new(fmu.instantiate(&opts.instance_options())?)),
+            Interface::ModelExchange => Served::Me(Box::new(MeInstance::new(&fmu, &opts.instance_options())?)),
+        })
     });
     let mut inst = match opened {
         Ok(i) => i,
@@ -126,7 +286,8 @@ pub fn serve(
             return Err(ServeError::Reported);
         }
     };
-    say(&mut output, &format!("ready {}", inst.signals().len()))?;
+    say(&mut output, &format!("ready {}", inst.model_ref().signals().len()))?;
+    let mut settler: Option<Settler> = None;
     let mut states: HashMap<u64, SavedState> = HashMap::new();
     let mut next_id = 0u64;
     let mut values = Vec::new();
@@ -142,9 +303,22 @@ pub fn serve(
             "set" => {
                 let i = parse_usize(parts.next())?;
                 let v = parse_f64(parts.next())?;
-                inst.set(i, v).map(|_| "ok".to_string()).map_err(|e| e.0)
+                inst.model().set(i, v).map(|_| "ok".to_string()).map_err(|e| e.0)
+            }
+            "setm" => {
+                let n = parse_usize(parts.next())?;
+                for _ in 0..n {
+                    let i = parse_usize(parts.next())?;
+                    let v = parse_f64(parts.next())?;
+                    match &mut inst {
+                        Served::Me(m) => MeSlave::set_values(m.as_mut(), &[(i, v)]).map_err(|e| e.to_string())?,
+                        other => other.model().set(i, v).map_err(|e| e.0)?,
+                    }
+                }
+                Ok("ok".to_string())
             }
             "get" => inst
+                .model_ref()
                 .get(parse_usize(parts.next())?)
                 .map(|v| format!("ok {v:?}"))
                 .map_err(|e| e.0),
@@ -155,7 +329,7 @@ pub fn serve(
                 inst.get_values(&sigs, &mut values).map_err(|e| e.to_string())?;
                 Ok(reply_values("ok", None, &values))
             }
-            "step" => match inst.step(parse_f64(parts.next())?) {
+            "step" => match inst.model().step(parse_f64(parts.next())?) {
                 Ok(()) => Ok(format!("ok {:?}", inst.now_s())),
                 Err(e) => match inst.terminated_at() {
                     Some(t) => Ok(format!("end {t:?} {}", e.0)),
@@ -173,17 +347,54 @@ pub fn serve(
                 let sigs = (0..m)
                     .map(|_| parse_usize(parts.next()))
                     .collect::<std::result::Result<Vec<_>, _>>()?;
-                inst.set_values(&sets).map_err(|e| e.to_string())?;
-                let end = inst.step_to(t).map_err(|e| e.to_string())?;
-                inst.get_values(&sigs, &mut values).map_err(|e| e.to_string())?;
+                let Served::Cs(cs) = &mut inst else {
+                    return Err("stepto needs a co-simulation instance".to_string());
+                };
+                cs.set_values(&sets).map_err(|e| e.to_string())?;
+                let end = cs.step_to(t).map_err(|e| e.to_string())?;
+                let flag = if cs.event_pending() { 1.0 } else { 0.0 };
+                cs.get_values(&sigs, &mut values).map_err(|e| e.to_string())?;
+                values.insert(0, flag);
                 Ok(match end {
-                    StepEnd::Done => reply_values("ok", Some(t), &values),
+                    StepEnd::Done => reply_values("ok", Some(cs.now_s()), &values),
                     StepEnd::Terminated { at_s } => reply_values("end", Some(at_s), &values),
                 })
             }
-            "reset" => inst.reset().map(|_| "ok".to_string()).map_err(|e| e.0),
+            "event" => {
+                let n = parse_usize(parts.next())?;
+                sets.clear();
+                for _ in 0..n {
+                    sets.push((parse_usize(parts.next())?, parse_f64(parts.next())?));
+                }
+                let (term, next) = match &mut inst {
+                    Served::Cs(m) => (m.handle_event(&sets).map_err(|e| e.to_string())?, None),
+                    Served::Me(m) => (m.event(&sets).map_err(|e| e.to_string())?, m.next_time_event()),
+                    _ => return Err("event: the instance is bound for map generation".to_string()),
+                };
+                Ok(format!("ok {} {}", u8::from(term), next_event_text(next)))
+            }
+            "advance" => {
+                let t = parse_f64(parts.next())?;
+                let Served::Me(m) = &mut inst else {
+                    return Err("advance needs a model-exchange instance".to_string());
+                };
+                let a = m.advance(t).map_err(|e| e.to_string())?;
+                Ok(format!(
+                    "ok {:?} {} {} {} {}",
+                    a.time_s,
+                    u8::from(a.state_event),
+                    u8::from(a.step_event),
+                    u8::from(a.terminate),
+                    next_event_text(m.next_time_event())
+                ))
+            }
+            "settle" | "settle-setup" => {
+                let json = line[cmd.len()..].trim();
+                settle_request(&mut inst, &mut settler, cmd, json)
+            }
+            "reset" => inst.model().reset().map(|_| "ok".to_string()).map_err(|e| e.0),
             "save" => {
-                let s = inst.save_state().map_err(|e| e.0)?;
+                let s = inst.model().save_state().map_err(|e| e.0)?;
                 next_id += 1;
                 states.insert(next_id, s);
                 Ok(format!("ok {next_id}"))
@@ -191,7 +402,7 @@ pub fn serve(
             "restore" => {
                 let id = parse_usize(parts.next())? as u64;
                 let s = states.get(&id).ok_or_else(|| format!("no saved state {id}"))?;
-                inst.restore_state(s).map_err(|e| e.0)?;
+                inst.model().restore_state(s).map_err(|e| e.0)?;
                 Ok(format!("ok {:?}", inst.now_s()))
             }
             "free" => {
@@ -294,6 +505,10 @@ pub struct WorkerInstance {
     prefetched: Option<Vec<f64>>,
     /// Bumped at every new worker; saved states of an older one are refused.
     generation: u64,
+    /// FMI 3.0 co-simulation in Event Mode: the last step asked for event handling.
+    event_pending: bool,
+    /// Model exchange: the FMU's next time event, as the last reply said.
+    next_time_event: Option<f64>,
 }
 
 struct WorkerSnapshot {
@@ -325,6 +540,7 @@ impl WorkerInstance {
     /// Start a worker for `fmu_path` made with `opts`.
     pub fn spawn_with(fmu_path: &Path, command: &WorkerCommand, opts: &WorkerOptions) -> Result<Self> {
         let md = read_description(fmu_path)?;
+        check_simulable(&md)?;
         let bytes = std::fs::read(fmu_path).map_err(|e| FmiError::io(fmu_path, e))?;
         let (signals, _) = signals_of(&md);
         let t0 = opts.start_time_s.unwrap_or(0.0);
@@ -343,9 +559,28 @@ impl WorkerInstance {
             record: Vec::new(),
             prefetched: None,
             generation: 0,
+            event_pending: false,
+            next_time_event: None,
         };
         w.start()?;
         Ok(w)
+    }
+
+    /// `event N I V ..`: (terminate, next time event).
+    fn event_request(&mut self, inputs: &[(usize, f64)]) -> Result<(bool, Option<f64>)> {
+        self.flush_pending().map_err(|e| self.fmi_err(e))?;
+        self.prefetched = None;
+        let mut req = format!("event {}", inputs.len());
+        for (s, v) in inputs {
+            let _ = write!(req, " {s} {v:?}");
+        }
+        let rest = self.request(&req).map_err(|e| self.fmi_err(e))?.1;
+        let mut w = rest.split_whitespace();
+        let term = w.next() == Some("1");
+        let next = parse_next_event(w.next());
+        self.next_time_event = next;
+        self.event_pending = false;
+        Ok((term, next))
     }
 
     fn worker_err(&self, message: String) -> FmiError {
@@ -502,6 +737,10 @@ fn describe_exit(s: std::process::ExitStatus) -> String {
     }
 }
 
+fn parse_next_event(s: Option<&str>) -> Option<f64> {
+    s.and_then(|s| s.parse::<f64>().ok())
+}
+
 fn parse_reply(s: &str) -> ModelResult<f64> {
     s.parse::<f64>()
         .map_err(|_| ModelError::new(format!("worker replied '{s}', not a number")))
@@ -578,6 +817,10 @@ impl DynamicModel for WorkerInstance {
         true
     }
 
+    fn remote(&mut self) -> Option<&mut dyn RemoteLoop> {
+        Some(self)
+    }
+
     fn save_state(&mut self) -> ModelResult<SavedState> {
         self.flush_pending()?;
         let id = self.request("save")?.1;
@@ -633,6 +876,7 @@ impl Slave for WorkerInstance {
         let (ended, rest) = self.request(&req).map_err(|e| self.fmi_err(e))?;
         let mut words = rest.split_whitespace();
         let t = parse_reply(words.next().unwrap_or("")).map_err(|e| self.fmi_err(e))?;
+        self.event_pending = words.next() == Some("1.0");
         let mut values = Vec::with_capacity(self.record.len());
         parse_values(&mut words, self.record.len(), &mut values).map_err(|e| self.fmi_err(e))?;
         self.prefetched = Some(values);
@@ -642,6 +886,18 @@ impl Slave for WorkerInstance {
             return Ok(StepEnd::Terminated { at_s: t });
         }
         Ok(StepEnd::Done)
+    }
+
+    fn event_pending(&self) -> bool {
+        self.event_pending
+    }
+
+    fn handle_event(&mut self, inputs: &[(usize, f64)]) -> Result<bool> {
+        let (term, _) = self.event_request(inputs)?;
+        if term {
+            self.terminated = Some(self.now);
+        }
+        Ok(term)
     }
 
     fn set_values(&mut self, values: &[(usize, f64)]) -> Result<()> {
@@ -676,6 +932,95 @@ impl Slave for WorkerInstance {
         self.record = signals.to_vec();
         self.prefetched = Some(out.clone());
         Ok(())
+    }
+}
+
+/// Map generation's settle loop in the worker process, next to the FMU: one
+/// request per grid point (the reply carries the time and the FMU's end).
+impl RemoteLoop for WorkerInstance {
+    fn call(&mut self, kind: &str, request: &str) -> ModelResult<String> {
+        self.flush_pending()?;
+        self.prefetched = None;
+        let rest = self.request(&format!("{kind} {request}"))?.1;
+        if kind != "settle" {
+            return Ok(rest);
+        }
+        let mut parts = rest.splitn(3, ' ');
+        let t = parse_reply(parts.next().unwrap_or(""))?;
+        let term = parse_next_event(parts.next());
+        self.now = t;
+        self.terminated = term;
+        Ok(parts.next().unwrap_or("").to_string())
+    }
+}
+
+/// FMPy's Model Exchange loop through a worker.
+impl MeSlave for WorkerInstance {
+    fn slave_name(&self) -> String {
+        self.name.clone()
+    }
+
+    fn now_s(&self) -> f64 {
+        self.now
+    }
+
+    fn next_time_event(&self) -> Option<f64> {
+        self.next_time_event.filter(|&t| t > self.now)
+    }
+
+    fn advance(&mut self, t_next_s: f64) -> Result<Advance> {
+        self.flush_pending().map_err(|e| self.fmi_err(e))?;
+        self.prefetched = None;
+        let rest = self
+            .request(&format!("advance {t_next_s:?}"))
+            .map_err(|e| self.fmi_err(e))?
+            .1;
+        let mut w = rest.split_whitespace();
+        let t = parse_reply(w.next().unwrap_or("")).map_err(|e| self.fmi_err(e))?;
+        let flags: Vec<bool> = (0..3).map(|_| w.next() == Some("1")).collect();
+        self.next_time_event = parse_next_event(w.next());
+        self.now = t;
+        if flags[2] {
+            self.terminated = Some(t);
+        }
+        Ok(Advance {
+            time_s: t,
+            state_event: flags[0],
+            step_event: flags[1],
+            terminate: flags[2],
+        })
+    }
+
+    fn event(&mut self, inputs: &[(usize, f64)]) -> Result<bool> {
+        let (term, _) = self.event_request(inputs)?;
+        if term {
+            self.terminated = Some(self.now);
+        }
+        Ok(term)
+    }
+
+    fn set_values(&mut self, values: &[(usize, f64)]) -> Result<()> {
+        if values.is_empty() {
+            return Ok(());
+        }
+        self.flush_pending().map_err(|e| self.fmi_err(e))?;
+        self.prefetched = None;
+        let mut req = format!("setm {}", values.len());
+        for (s, v) in values {
+            let _ = write!(req, " {s} {v:?}");
+        }
+        self.request(&req).map_err(|e| self.fmi_err(e))?;
+        Ok(())
+    }
+
+    fn get_values(&mut self, signals: &[usize], out: &mut Vec<f64>) -> Result<()> {
+        self.flush_pending().map_err(|e| self.fmi_err(e))?;
+        let mut req = String::from("getm");
+        for s in signals {
+            let _ = write!(req, " {s}");
+        }
+        let rest = self.request(&req).map_err(|e| self.fmi_err(e))?.1;
+        parse_values(&mut rest.split_whitespace(), signals.len(), out).map_err(|e| self.fmi_err(e))
     }
 }
 
@@ -735,7 +1080,7 @@ pub fn probe(fmu_path: &Path, command: &WorkerCommand) -> Result<(String, String
 pub struct WorkerFactory {
     fmu_path: PathBuf,
     command: WorkerCommand,
-    starts: Vec<(String, f64)>,
+    opts: WorkerOptions,
     identity: ModelIdentity,
     spec: InterfaceSpec,
 }
@@ -748,7 +1093,28 @@ impl WorkerFactory {
         starts: Vec<(String, f64)>,
         spec: InterfaceSpec,
     ) -> Result<Self> {
+        Self::with_options(
+            fmu_path,
+            command,
+            WorkerOptions {
+                starts,
+                ..Default::default()
+            },
+            spec,
+        )
+    }
+
+    /// Like [`WorkerFactory::new`], the instances made with `opts`.
+    pub fn with_options(
+        fmu_path: &Path,
+        command: WorkerCommand,
+        opts: WorkerOptions,
+        spec: InterfaceSpec,
+    ) -> Result<Self> {
         let md = read_description(fmu_path)?;
+        check_simulable(&md)?;
+        crate::import::choose_interface(&md, opts.interface)?;
+        check_spec_scalars(&md, &spec)?;
         let (signals, _) = signals_of(&md);
         if let Some(e) = spec.validate(&md.model_name, &signals).into_iter().next() {
             return Err(e.into());
@@ -757,8 +1123,8 @@ impl WorkerFactory {
         Ok(WorkerFactory {
             fmu_path: fmu_path.to_path_buf(),
             command,
-            identity: identity_for(&md.model_name, &fingerprint_of(&bytes), &starts),
-            starts,
+            identity: identity_for(&md.model_name, &fingerprint_of(&bytes), &opts.starts),
+            opts,
             spec,
         })
     }
@@ -770,7 +1136,7 @@ impl ModelFactory for WorkerFactory {
     }
 
     fn create(&self) -> ModelResult<Box<dyn DynamicModel>> {
-        let w = WorkerInstance::spawn(&self.fmu_path, &self.command, &self.starts)
+        let w = WorkerInstance::spawn_with(&self.fmu_path, &self.command, &self.opts)
             .map_err(|e| ModelError::new(e.to_string()))?;
         Ok(Box::new(w))
     }
@@ -876,6 +1242,33 @@ fn worker_run(args: &[String]) -> std::result::Result<(), WorkerFailure> {
             }
             "--unpack-dir" => unpack = Some(PathBuf::from(value()?)),
             "--probe" => probe_only = true,
+            "--early-return" => opts.early_return_allowed = true,
+            "--event-mode" => opts.event_mode_used = true,
+            "--interface" => {
+                opts.interface = Some(match value()?.as_str() {
+                    "me" => Interface::ModelExchange,
+                    "cs" => Interface::CoSimulation,
+                    other => return Err(arg_err(format!("--interface '{other}': me or cs")).into()),
+                })
+            }
+            "--solver" => {
+                opts.solver.kind = match value()?.as_str() {
+                    "rk4" => SolverKind::Rk4,
+                    "dopri5" => SolverKind::Dopri5,
+                    other => return Err(arg_err(format!("--solver '{other}': dopri5 or rk4")).into()),
+                }
+            }
+            "--rtol" | "--solver-step" => {
+                let v = value()?;
+                let x = v
+                    .parse::<f64>()
+                    .map_err(|_| arg_err(format!("{a} '{v}' is not a number")))?;
+                if a == "--rtol" {
+                    opts.solver.rtol = Some(x);
+                } else {
+                    opts.solver.step_s = Some(x);
+                }
+            }
             _ if fmu.is_none() => fmu = Some(PathBuf::from(a)),
             _ => return Err(arg_err(format!("unexpected argument '{a}'")).into()),
         }
@@ -884,10 +1277,13 @@ fn worker_run(args: &[String]) -> std::result::Result<(), WorkerFailure> {
     opts.starts = parse_starts(&starts)?;
     let mut out = BufWriter::new(protocol_stdout()?);
     if probe_only {
-        let opened = match unpack {
-            Some(d) => Fmu::open_into(&fmu, d),
-            None => Fmu::open(&fmu),
-        };
+        let opened = Fmu::open_with(
+            &fmu,
+            &OpenOptions {
+                interface: opts.interface,
+                unpack_dir: unpack,
+            },
+        );
         return match opened {
             Ok(f) => Ok(say(
                 &mut out,

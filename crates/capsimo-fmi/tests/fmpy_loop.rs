@@ -135,6 +135,7 @@ fn capsimo_run(c: &Case<'_>, place: Where) -> capsimo_fmi::simulate::Run {
         start_time_s: Some(start),
         stop_time_s: Some(stop),
         tolerance: de.tolerance,
+        ..Default::default()
     };
     let mut local;
     let mut worker;
@@ -193,6 +194,7 @@ fn capsimo_run(c: &Case<'_>, place: Where) -> capsimo_fmi::simulate::Run {
         stop_s: stop,
         step_s: step,
         variable_steps: md.co_simulation.unwrap().can_handle_variable_communication_step_size,
+        event_mode: false,
     };
     simulate(
         slave,

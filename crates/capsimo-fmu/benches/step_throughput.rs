@@ -32,6 +32,7 @@ fn bench(c: &mut Criterion) {
         vehicle: None,
         library,
         out: path.clone(),
+        version: capsimo_fmi::FmiVersion::V2,
     })
     .unwrap();
     let mut direct = capsimo_vehicles::builtin("parallel", None).unwrap();

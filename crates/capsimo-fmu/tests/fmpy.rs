@@ -58,6 +58,7 @@ fn check_source(py: &Path, source: &str, input_csv: &str, stop: f64, step: f64, 
         vehicle: None,
         library: locate_library().expect("libcapsimo_fmu.so next to the test binary"),
         out: fmu_path.clone(),
+        version: capsimo_fmi::FmiVersion::V2,
     })
     .unwrap();
     let input_path = dir.path().join("in.csv");
@@ -106,6 +107,7 @@ fn check_source(py: &Path, source: &str, input_csv: &str, stop: f64, step: f64, 
         stop_s: stop,
         step_s: step,
         variable_steps: fmu.capabilities().can_handle_variable_communication_step_size,
+        event_mode: false,
     };
     let inputs = Inputs {
         table: &table,

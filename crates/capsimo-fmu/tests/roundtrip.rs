@@ -16,6 +16,7 @@ fn export(dir: &std::path::Path, source: &str) -> PathBuf {
         vehicle: None,
         library,
         out: out.clone(),
+        version: capsimo_fmi::FmiVersion::V2,
     })
     .unwrap();
     assert_eq!(summary.model_identifier, "capsimo_first_order");
@@ -206,6 +207,7 @@ fn exported_parallel_hev_matches_the_builtin_bit_for_bit() {
         vehicle: None,
         library: locate_library().unwrap(),
         out: out.clone(),
+        version: capsimo_fmi::FmiVersion::V2,
     })
     .unwrap();
     let fmu = Fmu::open(&out).unwrap();
@@ -262,6 +264,7 @@ fn the_fmu_study_and_its_signal_map_fit_the_exported_fmu() {
         vehicle: None,
         library: locate_library().unwrap(),
         out: out.clone(),
+        version: capsimo_fmi::FmiVersion::V2,
     })
     .unwrap();
     let fmu = Fmu::open(&out).unwrap();
@@ -282,6 +285,7 @@ fn vehicle_parameters_travel_in_the_fmu_resources() {
             vehicle: veh,
             library: locate_library().unwrap(),
             out: out.clone(),
+            version: capsimo_fmi::FmiVersion::V2,
         })
         .unwrap();
         (out, s.guid)
@@ -315,6 +319,7 @@ fn vehicle_parameters_travel_in_the_fmu_resources() {
         vehicle: Some(vehicle),
         library: locate_library().unwrap(),
         out: dir.path().join("bad.fmu"),
+        version: capsimo_fmi::FmiVersion::V2,
     })
     .unwrap_err()
     .to_string();

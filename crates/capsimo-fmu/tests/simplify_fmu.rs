@@ -31,6 +31,7 @@ fn maps_through_the_fmu_equal_the_builtin_maps() {
         vehicle: None,
         library: locate_library().unwrap(),
         out: path.clone(),
+        version: capsimo_fmi::FmiVersion::V2,
     })
     .unwrap();
     let fmu = Fmu::open(&path).unwrap();
@@ -89,6 +90,7 @@ fn a_cycle_run_from_another_initial_soc_equals_the_builtin() {
         vehicle: None,
         library: locate_library().unwrap(),
         out: path.clone(),
+        version: capsimo_fmi::FmiVersion::V2,
     })
     .unwrap();
     let fmu = Fmu::open(&path).unwrap();
@@ -146,6 +148,7 @@ fn maps_through_the_fmu_equal_the_builtin_maps_on_a_second_grid() {
         vehicle: None,
         library: locate_library().unwrap(),
         out: path.clone(),
+        version: capsimo_fmi::FmiVersion::V2,
     })
     .unwrap();
     let fmu = Fmu::open(&path).unwrap();

@@ -1,10 +1,15 @@
-//! `capsimo fmu`: inspect, simulate and export FMI 2.0 co-simulation FMUs.
+//! `capsimo fmu`: inspect, simulate and export FMI 2.0 and FMI 3.0 FMUs
+//! (co-simulation and model exchange).
 
 use anyhow::{bail, Context, Result};
 use capsimo::model::{Causality, DynamicModel};
+use capsimo_fmi::me::{simulate_me, MeSlave};
 use capsimo_fmi::simulate::{simulate, Experiment, InputTable, Inputs, Interpolation, RunEnd, Slave, ValueKind};
 use capsimo_fmi::worker::{parse_starts, WorkerCommand, WorkerInstance, WorkerOptions};
-use capsimo_fmi::{read_description, Fmu, FmuInstance, InstanceOptions, VarType, Variability};
+use capsimo_fmi::{
+    read_description, FmiVersion, Fmu, FmuInstance, Interface, MeInstance, OpenOptions, SolverKind, SolverOptions,
+    VarType, Variability,
+};
 use std::path::{Path, PathBuf};
 
 /// Arguments of `capsimo fmu`.
@@ -27,7 +32,7 @@ pub enum FmuCommand {
         #[arg(long)]
         in_process: bool,
     },
-    /// Simulate an FMU as FMPy's co-simulation loop does and write its outputs as CSV.
+    /// Simulate an FMU as FMPy does (its co-simulation or model-exchange loop) and write its outputs as CSV.
     ///
     /// Time grid: t_k = start + k·step. Start, stop, step and tolerance default
     /// to the FMU's DefaultExperiment. An FMU that declares
@@ -43,7 +48,10 @@ pub enum FmuCommand {
     /// fmi2Terminated) ends the run normally at its last successful time; on
     /// any other failure the rows computed so far are written and the command
     /// fails. The FMU runs in a worker process, so that a crash is an error
-    /// (--in-process runs it in this process).
+    /// (--in-process runs it in this process). A Model Exchange FMU (or any
+    /// with --interface me) is integrated by capsimo (Dormand-Prince 5(4) or
+    /// RK4) through its time, state and step events, with a row at each
+    /// communication point and two at each event, as FMPy's simulateME.
     Simulate {
         /// The .fmu file.
         fmu: PathBuf,
@@ -56,9 +64,26 @@ pub enum FmuCommand {
         /// Communication step [s] (default: the DefaultExperiment's stepSize).
         #[arg(long)]
         step: Option<f64>,
-        /// Relative tolerance passed to fmi2SetupExperiment (default: the DefaultExperiment's, else none).
+        /// Relative tolerance: of the experiment (co-simulation) or of capsimo's
+        /// integrator (model exchange); default: the DefaultExperiment's, else
+        /// none (co-simulation) or 1e-6 (model exchange).
         #[arg(long)]
         tolerance: Option<f64>,
+        /// The interface to run: cs or me (default: cs when the FMU has it, else me).
+        #[arg(long, value_parser = ["cs", "me"])]
+        interface: Option<String>,
+        /// Model exchange: the integrator, dopri5 (adaptive) or rk4 (fixed step).
+        #[arg(long, value_parser = ["dopri5", "rk4"], default_value = "dopri5")]
+        solver: String,
+        /// Model exchange: the largest (dopri5) or the fixed (rk4) integration step [s].
+        #[arg(long)]
+        solver_step: Option<f64>,
+        /// FMI 3.0 co-simulation: allow early return from fmi3DoStep (FMPy's early_return_allowed).
+        #[arg(long)]
+        early_return: bool,
+        /// FMI 3.0 co-simulation: use Event Mode (FMPy's use_event_mode).
+        #[arg(long)]
+        event_mode: bool,
         /// Input CSV (time column, then variable names).
         #[arg(long)]
         input: Option<PathBuf>,
@@ -78,10 +103,13 @@ pub enum FmuCommand {
         #[arg(long, hide = true)]
         isolated: bool,
     },
-    /// Export a built-in model as an FMI 2.0 co-simulation FMU.
+    /// Export a built-in model as an FMI 2.0 or FMI 3.0 co-simulation FMU.
     Export {
         /// Model source: builtin:conventional, builtin:parallel or test:first-order.
         source: String,
+        /// FMI version of the FMU: 2 or 3.
+        #[arg(long, default_value = "2", value_parser = ["2", "3"])]
+        fmi_version: String,
         /// The .fmu to write.
         #[arg(long, short)]
         output: PathBuf,
@@ -106,6 +134,11 @@ struct SimulateArgs {
     stop_time: Option<f64>,
     step: Option<f64>,
     tolerance: Option<f64>,
+    interface: Option<String>,
+    solver: String,
+    solver_step: Option<f64>,
+    early_return: bool,
+    event_mode: bool,
     input: Option<PathBuf>,
     starts: Vec<String>,
     output: PathBuf,
@@ -122,6 +155,11 @@ pub fn run(args: Args) -> Result<()> {
             stop_time,
             step,
             tolerance,
+            interface,
+            solver,
+            solver_step,
+            early_return,
+            event_mode,
             input,
             starts,
             output,
@@ -135,6 +173,11 @@ pub fn run(args: Args) -> Result<()> {
                 stop_time,
                 step,
                 tolerance,
+                interface,
+                solver,
+                solver_step,
+                early_return,
+                event_mode,
                 input,
                 starts,
                 output,
@@ -144,10 +187,11 @@ pub fn run(args: Args) -> Result<()> {
         ),
         FmuCommand::Export {
             source,
+            fmi_version,
             output,
             vehicle,
             library,
-        } => export(&source, &output, vehicle, library),
+        } => export(&source, &fmi_version, &output, vehicle, library),
         FmuCommand::Worker { args } => std::process::exit(capsimo_fmi::worker::worker_main(&args)),
     }
 }
@@ -172,7 +216,10 @@ fn info(path: &Path, in_process: bool) -> Result<()> {
     let md = read_description(path)?;
     let entries = capsimo_fmi::archive::list(path)?;
     println!("model        {}", md.model_name);
-    println!("GUID         {}", md.guid);
+    match md.version {
+        FmiVersion::V2 => println!("GUID         {}", md.guid),
+        FmiVersion::V3 => println!("instantiationToken {}", md.guid),
+    }
     println!("FMI version  {}", md.fmi_version);
     if !md.generation_tool.is_empty() {
         println!("generated by {}", md.generation_tool);
@@ -180,21 +227,28 @@ fn info(path: &Path, in_process: bool) -> Result<()> {
     if !md.description.is_empty() {
         println!("description  {}", md.description);
     }
-    let mut has_binary = false;
+    let platform = capsimo_fmi::import::platform_folder(md.version);
+    let platforms: std::collections::BTreeSet<&str> = entries
+        .iter()
+        .filter_map(|e| e.strip_prefix("binaries/"))
+        .filter_map(|e| e.split('/').next())
+        .filter(|p| !p.is_empty())
+        .collect();
+    let has = |id: &str| {
+        let lib = format!("binaries/{platform}/{id}.so");
+        let ok = entries.iter().any(|e| e == &lib);
+        (lib, ok)
+    };
+    let mut loadable = None;
     match &md.co_simulation {
-        None => println!("co-simulation: none (capsimo cannot run this FMU)"),
+        None => println!("co-simulation: none"),
         Some(cs) => {
-            let lib = format!("binaries/{}/{}.so", capsimo_fmi::import::PLATFORM, cs.model_identifier);
-            let platforms: std::collections::BTreeSet<&str> = entries
-                .iter()
-                .filter_map(|e| e.strip_prefix("binaries/"))
-                .filter_map(|e| e.split('/').next())
-                .filter(|p| !p.is_empty())
-                .collect();
-            has_binary = entries.iter().any(|e| e == &lib);
+            let (lib, ok) = has(&cs.model_identifier);
+            if ok {
+                loadable.get_or_insert(Interface::CoSimulation);
+            }
             println!("co-simulation modelIdentifier {}", cs.model_identifier);
-            println!("  binary for this platform ({lib}): {}", yes(has_binary));
-            println!("  platforms: {}", platforms.into_iter().collect::<Vec<_>>().join(", "));
+            println!("  binary for this platform ({lib}): {}", yes(ok));
             println!(
                 "  canGetAndSetFMUstate                  {}",
                 yes(cs.can_get_and_set_fmu_state)
@@ -215,11 +269,42 @@ fn info(path: &Path, in_process: bool) -> Result<()> {
                 "  needsExecutionTool                    {}",
                 yes(cs.needs_execution_tool)
             );
+            if md.version == FmiVersion::V3 {
+                println!("  hasEventMode                          {}", yes(cs.has_event_mode));
+                println!(
+                    "  mightReturnEarlyFromDoStep            {}",
+                    yes(cs.might_return_early_from_do_step)
+                );
+                if let Some(h) = cs.fixed_internal_step_size {
+                    println!("  fixedInternalStepSize                 {h} s");
+                }
+            }
         }
     }
-    if md.has_model_exchange() {
-        println!("model exchange: yes (not used by capsimo)");
+    match &md.model_exchange {
+        None => println!("model exchange: none"),
+        Some(me) => {
+            let (lib, ok) = has(&me.model_identifier);
+            if ok {
+                loadable.get_or_insert(Interface::ModelExchange);
+            }
+            println!("model exchange modelIdentifier {}", me.model_identifier);
+            println!("  binary for this platform ({lib}): {}", yes(ok));
+            println!(
+                "  canGetAndSetFMUstate                  {}",
+                yes(me.can_get_and_set_fmu_state)
+            );
+            println!(
+                "  needsCompletedIntegratorStep          {}",
+                yes(me.needs_completed_integrator_step)
+            );
+            println!(
+                "  continuous states {}, event indicators {}",
+                md.number_of_continuous_states, md.number_of_event_indicators
+            );
+        }
     }
+    println!("  platforms: {}", platforms.into_iter().collect::<Vec<_>>().join(", "));
     let de = md.default_experiment;
     let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_else(|| "-".into());
     println!(
@@ -229,34 +314,68 @@ fn info(path: &Path, in_process: bool) -> Result<()> {
         opt(de.step_size_s),
         opt(de.tolerance)
     );
+    for u in md.units.iter().filter(|u| !u.display_units.is_empty()) {
+        let ds: Vec<String> = u
+            .display_units
+            .iter()
+            .map(|d| format!("{} = {} · {} + {}", d.name, d.factor, u.name, d.offset))
+            .collect();
+        println!("unit {}: display units {}", u.name, ds.join("; "));
+    }
     let w = md.variables.iter().map(|v| v.name.len()).max().unwrap_or(4).max(4);
     println!(
-        "\n{:<w$}  {:>5}  {:<11}  {:<19}  {:<10}  {:>12}  unit",
+        "\n{:<w$}  {:>5}  {:<14}  {:<19}  {:<10}  {:>12}  unit",
         "name", "vr", "type", "causality", "variability", "start"
     );
     for v in &md.variables {
+        let start = match v.starts.len() {
+            0 => String::new(),
+            1 => format!("{}", v.starts[0]),
+            n => format!("{} … ({n})", v.starts[0]),
+        };
+        let unit = if v.display_unit.is_empty() {
+            v.unit.clone()
+        } else {
+            format!("{} (display {})", v.unit, v.display_unit)
+        };
         println!(
-            "{:<w$}  {:>5}  {:<11}  {:<19}  {:<10}  {:>12}  {}",
+            "{:<w$}  {:>5}  {:<14}  {:<19}  {:<10}  {:>12}  {}",
             v.name,
             v.value_reference,
-            v.var_type.as_str(),
+            v.type_text(),
             v.causality.as_str(),
             v.variability.as_str(),
-            v.start.map(|s| format!("{s}")).unwrap_or_default(),
-            v.unit
+            start,
+            unit
         );
     }
-    if !has_binary {
-        return Ok(());
+    if let Err(e) = capsimo_fmi::import::check_simulable(&md) {
+        println!("\nnote: capsimo cannot simulate this FMU: {e}");
     }
+    let Some(interface) = loadable else {
+        return Ok(());
+    };
     let loaded = if in_process {
-        Fmu::open(path).map(|f| (f.binary_version().to_string(), f.types_platform().to_string()))
+        Fmu::open_with(
+            path,
+            &OpenOptions {
+                interface: Some(interface),
+                ..Default::default()
+            },
+        )
+        .map(|f| (f.binary_version().to_string(), f.types_platform().to_string()))
     } else {
         capsimo_fmi::worker::probe(path, &worker_command()?)
     };
     let (version, platform) = loaded.with_context(|| format!("{}: the FMU's binary cannot be used", path.display()))?;
+    let p = md.version.prefix();
+    let types = if platform.is_empty() {
+        String::new()
+    } else {
+        format!(", {p}GetTypesPlatform \"{platform}\"")
+    };
     println!(
-        "\nbinary: loads{} (fmi2GetVersion \"{version}\", fmi2GetTypesPlatform \"{platform}\")",
+        "\nbinary: loads{} ({p}GetVersion \"{version}\"{types})",
         if in_process { "" } else { " in a worker process" }
     );
     Ok(())
@@ -265,35 +384,45 @@ fn info(path: &Path, in_process: bool) -> Result<()> {
 /// The model behind `fmu simulate`: in this process or in a worker.
 enum Sim {
     Local(Box<FmuInstance>),
+    LocalMe(Box<MeInstance>),
     Worker(Box<WorkerInstance>),
 }
 
 impl Sim {
-    fn slave(&mut self) -> &mut dyn Slave {
-        match self {
-            Sim::Local(m) => m.as_mut(),
-            Sim::Worker(m) => m.as_mut(),
-        }
-    }
-
     fn model(&self) -> &dyn DynamicModel {
         match self {
             Sim::Local(m) => m.as_ref(),
+            Sim::LocalMe(m) => m.as_ref(),
             Sim::Worker(m) => m.as_ref(),
         }
     }
 }
 
 fn run_simulate(path: &Path, a: SimulateArgs) -> Result<()> {
-    let starts = parse_starts(&a.starts)?;
+    let mut starts = parse_starts(&a.starts)?;
     let md = read_description(path)?;
     let de = md.default_experiment;
-    let cs = md.co_simulation.clone().with_context(|| {
-        format!(
-            "{}: no <CoSimulation> element in modelDescription.xml; capsimo imports Co-Simulation FMUs",
+    let interface = match a.interface.as_deref() {
+        Some("me") => Interface::ModelExchange,
+        Some(_) => Interface::CoSimulation,
+        None if md.co_simulation.is_some() => Interface::CoSimulation,
+        None => Interface::ModelExchange,
+    };
+    let (_, caps) = capsimo_fmi::import::choose_interface(&md, Some(interface))?;
+    capsimo_fmi::import::check_simulable(&md)?;
+    let me = interface == Interface::ModelExchange;
+    if (a.early_return || a.event_mode) && (me || md.version != FmiVersion::V3) {
+        bail!(
+            "{}: --early-return and --event-mode are for FMI 3.0 co-simulation",
             path.display()
-        )
-    })?;
+        );
+    }
+    if a.event_mode && !caps.has_event_mode {
+        bail!(
+            "{}: --event-mode: the FMU has no Event Mode in co-simulation (hasEventMode is false)",
+            path.display()
+        );
+    }
     let start_s = a.start_time.or(de.start_time_s).unwrap_or(0.0);
     let stop_s = a.stop_time.or(de.stop_time_s).with_context(|| {
         format!(
@@ -334,35 +463,19 @@ fn run_simulate(path: &Path, a: SimulateArgs) -> Result<()> {
         Some(p) => Some(InputTable::from_csv(p)?),
         None => None,
     };
-    let opts = WorkerOptions {
-        starts,
-        start_time_s: Some(start_s),
-        stop_time_s: Some(stop_s),
-        tolerance,
-    };
-    let mut sim = if a.in_process {
-        let fmu = Fmu::open(path)?;
-        let inst = fmu.instantiate(&InstanceOptions {
-            starts: opts.starts.clone(),
-            start_time_s: opts.start_time_s,
-            stop_time_s: opts.stop_time_s,
-            tolerance: opts.tolerance,
-            ..Default::default()
-        })?;
-        Sim::Local(Box::new(inst))
-    } else {
-        Sim::Worker(Box::new(WorkerInstance::spawn_with(path, &worker_command()?, &opts)?))
-    };
+    let (signals, _) = capsimo_fmi::import::signals_of(&md);
+    let signal_index = |name: &str| signals.iter().position(|s| s.name == name);
     let mut sigs = Vec::new();
     let mut modes = Vec::new();
     let mut discrete = Vec::new();
     if let Some(t) = &table {
         for name in &t.names {
-            let Some(i) = sim.model().signal_index(name) else {
+            let Some(i) = signal_index(name) else {
                 bail!("{}: column '{name}': the FMU has no variable of that name", t.origin);
             };
             let var = md
                 .variable(name)
+                .or_else(|| md.variable(name.split('[').next().unwrap_or(name)))
                 .with_context(|| format!("variable '{name}' missing in the description"))?;
             let settable = var.causality == capsimo_fmi::FmiCausality::Input
                 || (var.causality == capsimo_fmi::FmiCausality::Parameter && var.variability == Variability::Tunable);
@@ -375,7 +488,7 @@ fn run_simulate(path: &Path, a: SimulateArgs) -> Result<()> {
                 );
             }
             sigs.push(i);
-            let continuous = var.var_type == VarType::Real && var.variability == Variability::Continuous;
+            let continuous = var.var_type.is_float() && var.variability == Variability::Continuous;
             modes.push(if continuous {
                 Interpolation::Linear
             } else {
@@ -384,7 +497,50 @@ fn run_simulate(path: &Path, a: SimulateArgs) -> Result<()> {
             // FMPy: a change of a discrete or tunable input is an event.
             discrete.push(matches!(var.variability, Variability::Discrete | Variability::Tunable));
         }
+        if me {
+            // FMPy sets the inputs in Initialization Mode; capsimo gives a
+            // Model Exchange FMU their values at the start time before it.
+            for (j, name) in t.names.iter().enumerate() {
+                starts.retain(|(n, _)| n != name);
+                starts.push((name.clone(), t.value(j, start_s, modes[j], false)));
+            }
+        }
     }
+    let solver = SolverOptions {
+        kind: if a.solver == "rk4" {
+            SolverKind::Rk4
+        } else {
+            SolverKind::Dopri5
+        },
+        rtol: if me { tolerance } else { None },
+        step_s: a.solver_step,
+    };
+    let opts = WorkerOptions {
+        starts,
+        start_time_s: Some(start_s),
+        stop_time_s: Some(stop_s),
+        tolerance,
+        interface: Some(interface),
+        early_return_allowed: a.early_return,
+        event_mode_used: a.event_mode,
+        solver,
+    };
+    let mut sim = if a.in_process {
+        let fmu = Fmu::open_with(
+            path,
+            &OpenOptions {
+                interface: Some(interface),
+                ..Default::default()
+            },
+        )?;
+        if me {
+            Sim::LocalMe(Box::new(MeInstance::new(&fmu, &opts.instance_options())?))
+        } else {
+            Sim::Local(Box::new(fmu.instantiate(&opts.instance_options())?))
+        }
+    } else {
+        Sim::Worker(Box::new(WorkerInstance::spawn_with(path, &worker_command()?, &opts)?))
+    };
     let record: Vec<usize> = sim
         .model()
         .signals()
@@ -396,32 +552,35 @@ fn run_simulate(path: &Path, a: SimulateArgs) -> Result<()> {
     let names: Vec<String> = record.iter().map(|&i| sim.model().signals()[i].name.clone()).collect();
     let kinds: Vec<ValueKind> = names
         .iter()
-        .map(|n| match md.variable(n).map(|v| v.var_type) {
-            Some(VarType::Integer | VarType::Enumeration) => ValueKind::Integer,
-            Some(VarType::Boolean) => ValueKind::Boolean,
-            _ => ValueKind::Real,
+        .map(|n| {
+            let base = n.split('[').next().unwrap_or(n);
+            match md.variable(n).or_else(|| md.variable(base)).map(|v| v.var_type) {
+                Some(VarType::Boolean) => ValueKind::Boolean,
+                Some(t) if t.is_integer() => ValueKind::Integer,
+                _ => ValueKind::Real,
+            }
         })
         .collect();
     let exp = Experiment {
         start_s,
         stop_s,
         step_s,
-        variable_steps: cs.can_handle_variable_communication_step_size,
+        variable_steps: caps.can_handle_variable_communication_step_size,
+        event_mode: a.event_mode,
     };
+    let inputs = table.as_ref().map(|t| Inputs {
+        table: t,
+        signals: &sigs,
+        modes: &modes,
+        discrete: &discrete,
+    });
     let started = std::time::Instant::now();
-    let run = simulate(
-        sim.slave(),
-        &exp,
-        table.as_ref().map(|t| Inputs {
-            table: t,
-            signals: &sigs,
-            modes: &modes,
-            discrete: &discrete,
-        }),
-        &record,
-        names,
-        kinds,
-    )?;
+    let run = match &mut sim {
+        Sim::Local(m) => simulate(m.as_mut() as &mut dyn Slave, &exp, inputs, &record, names, kinds)?,
+        Sim::LocalMe(m) => simulate_me(m.as_mut() as &mut dyn MeSlave, &exp, inputs, &record, names, kinds)?,
+        Sim::Worker(w) if me => simulate_me(w.as_mut() as &mut dyn MeSlave, &exp, inputs, &record, names, kinds)?,
+        Sim::Worker(w) => simulate(w.as_mut() as &mut dyn Slave, &exp, inputs, &record, names, kinds)?,
+    };
     let secs = started.elapsed().as_secs_f64();
     // The rows computed so far are written whatever happened.
     let traj = &run.trajectory;
@@ -436,6 +595,7 @@ fn run_simulate(path: &Path, a: SimulateArgs) -> Result<()> {
         last_t,
         a.output.display()
     );
+    let p = md.version.prefix();
     match run.end {
         RunEnd::Failed(e) => {
             return Err(anyhow::Error::new(e).context(format!("the simulation failed at t = {last_t} s; {summary}")))
@@ -448,15 +608,20 @@ fn run_simulate(path: &Path, a: SimulateArgs) -> Result<()> {
             md.model_name
         ),
         RunEnd::Terminated { at_s } => eprintln!(
-            "note: {}: the FMU ended the simulation itself at t = {at_s} s (fmi2DoStep returned fmi2Discard with \
-             fmi2Terminated = true), before the stop time {stop_s} s; the last row is at t = {at_s} s",
-            md.model_name
+            "note: {}: the FMU ended the simulation itself at t = {at_s} s ({}), before the stop time {stop_s} s; \
+             the last row is at t = {at_s} s",
+            md.model_name,
+            match (me, md.version) {
+                (true, _) => format!("terminateSimulation = true from {p}CompletedIntegratorStep or the event update"),
+                (false, FmiVersion::V2) => "fmi2DoStep returned fmi2Discard with fmi2Terminated = true".to_string(),
+                (false, FmiVersion::V3) => "fmi3DoStep set terminateSimulation".to_string(),
+            }
         ),
     }
+    let what = if me { "model exchange" } else { "co-simulation" };
     eprintln!(
-        "{}: {steps} steps in {secs:.3} s wall ({:.0} steps/s, {}); {summary}",
+        "{}: {steps} rows after the first in {secs:.3} s wall ({what}, {}); {summary}",
         md.model_name,
-        steps as f64 / secs.max(1e-12),
         if a.in_process {
             "in process"
         } else {
@@ -466,7 +631,13 @@ fn run_simulate(path: &Path, a: SimulateArgs) -> Result<()> {
     Ok(())
 }
 
-fn export(source: &str, output: &Path, vehicle: Option<PathBuf>, library: Option<PathBuf>) -> Result<()> {
+fn export(
+    source: &str,
+    fmi_version: &str,
+    output: &Path,
+    vehicle: Option<PathBuf>,
+    library: Option<PathBuf>,
+) -> Result<()> {
     let library = match library {
         Some(l) => l,
         None => capsimo_fmi::export::locate_library().with_context(|| {
@@ -482,6 +653,11 @@ fn export(source: &str, output: &Path, vehicle: Option<PathBuf>, library: Option
         vehicle,
         library,
         out: output.to_path_buf(),
+        version: if fmi_version == "3" {
+            FmiVersion::V3
+        } else {
+            FmiVersion::V2
+        },
     })?;
     println!(
         "wrote {} (modelIdentifier {}, GUID {}, {} variables)",

@@ -1,7 +1,7 @@
 //! A model with its interface spec resolved: role-based, unit-converted access
 //! for the tool's algorithms, with every value checked for finiteness.
 
-use super::{Binding, DynamicModel, InterfaceSpec, ModelError, Role, SavedState};
+use super::{Binding, DynamicModel, InterfaceSpec, ModelError, RemoteLoop, Role, SavedState};
 use crate::{Error, Result};
 
 #[derive(Debug, Clone, Copy)]
@@ -16,6 +16,7 @@ pub struct BoundModel {
     model: Box<dyn DynamicModel>,
     name: String,
     roles: [Option<Resolved>; Role::ALL.len()],
+    spec: InterfaceSpec,
 }
 
 impl BoundModel {
@@ -38,7 +39,22 @@ impl BoundModel {
                 offset: *offset,
             });
         }
-        Ok(BoundModel { model, name, roles })
+        Ok(BoundModel {
+            model,
+            name,
+            roles,
+            spec: spec.clone(),
+        })
+    }
+
+    /// The spec the model is bound with.
+    pub fn spec(&self) -> &InterfaceSpec {
+        &self.spec
+    }
+
+    /// The model's loop in its own process, if it runs in another one (see [`DynamicModel::remote`]).
+    pub fn remote(&mut self) -> Option<&mut dyn RemoteLoop> {
+        self.model.remote()
     }
 
     /// The model's name (from its identity).

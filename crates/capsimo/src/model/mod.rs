@@ -113,6 +113,21 @@ pub trait DynamicModel: Send {
     fn signal_index(&self, name: &str) -> Option<usize> {
         self.signals().iter().position(|s| s.name == name)
     }
+    /// A model that runs in another process (an FMU in a worker) may run
+    /// loops of the method there, next to itself (map generation's settle
+    /// loop, `simplify::chain::Settler`): one message per grid point instead
+    /// of one per step. None for a model in this process.
+    fn remote(&mut self) -> Option<&mut dyn RemoteLoop> {
+        None
+    }
+}
+
+/// A loop of the method run in the process that holds the model (see
+/// [`DynamicModel::remote`]). Requests and replies are one line of JSON each,
+/// in the format of the loop named by `kind` (`settle-setup`, `settle`).
+pub trait RemoteLoop {
+    /// Send `request` to the loop `kind` and return its reply.
+    fn call(&mut self, kind: &str, request: &str) -> ModelResult<String>;
 }
 
 /// Makes fresh, independent instances of one model, so that map generation can

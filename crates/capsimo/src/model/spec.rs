@@ -51,7 +51,7 @@ enum BindingRepr {
 }
 
 /// The role → signal map of one model.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct InterfaceSpec {
     pub roles: BTreeMap<Role, Binding>,
 }

@@ -3,10 +3,20 @@
 //! (paper Section 3.6.1), with soc held by the disturbance ν (Section 3.4), the
 //! wheel force put on its grid value through F_load, and the operating region
 //! found where the vehicle stops meeting its references.
+//!
+//! The loop that runs step by step — settle a point until the steady-state
+//! detector fires, holding soc by ν and landing the force on its grid value —
+//! is the [`Settler`]. The [`ChainRunner`] (the chain: order of the points,
+//! anchors, snapshots, region) asks it one grid point at a time, through a
+//! [`SettleRequest`] and its [`SettleReply`]. When the model runs in another
+//! process (an FMU in a worker, [`crate::model::RemoteLoop`]), the settler runs
+//! there, next to the model, and each grid point costs one message instead of
+//! one per step; the requests and replies cross as JSON (reals exactly), so
+//! the maps are the same bit for bit.
 
 use super::grid::{ChainId, MapGrid, MapKind};
 use super::steady::{SteadyParams, SteadyStateDetector};
-use crate::model::{BoundModel, Role};
+use crate::model::{BoundModel, InterfaceSpec, Role};
 use crate::study::SimplifySettings;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
@@ -66,7 +76,7 @@ pub fn speed_reference(v_grid_mps: f64, speed_step_mps: f64) -> f64 {
 }
 
 /// How long each point is simulated.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum StopRule {
     /// Until the steady-state detector fires (or the point cap is hit).
     Detector,
@@ -115,15 +125,297 @@ pub struct ChainResult {
     pub ended_by_model: Option<String>,
 }
 
-enum Settle {
+/// How one settle ended.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Settle {
     /// Detector fired (or fixed time elapsed): values at that instant.
     Steady { v: f64, f: f64, y: f64, elapsed_s: f64 },
     /// Cap reached without settling and without leaving the region.
     Unsettled,
     /// Moved backwards or left the speed reference: outside the region.
     Outside,
-    /// The model ended the simulation itself (see [`ChainRunner::ended_at`]).
+    /// The model ended the simulation itself (see [`SettleReply::ended_at`]).
     Ended,
+}
+
+/// What the settle loop of one runner needs to know, fixed for the runner.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SettleSetup {
+    pub kind: MapKind,
+    /// Communication step [s].
+    pub comm_step_s: f64,
+    /// Steps before a point counts as unsettled.
+    pub steps_cap: usize,
+    /// The study's speed and force steps (tolerances stay those of the first grid) [m/s], [N].
+    pub tol_speed_step_mps: f64,
+    pub tol_force_step_n: f64,
+    pub stop: StopRule,
+    /// soc, its derivative and the disturbance ν are bound.
+    pub hold_soc: bool,
+    /// The detector's parameters (floors included).
+    pub steady: SteadyParams,
+    /// The spec the model is bound with (for a settler in another process).
+    pub spec: InterfaceSpec,
+}
+
+/// One request to the settle loop.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum SettleRequest {
+    /// Settle at zero load at speed `v_ref` (an anchor: no abort band).
+    Anchor { v_ref: f64, soc_level: Option<f64> },
+    /// Settle grid point (v_ref, f_grid), landing F_w on f_grid by correcting
+    /// F_load from the road-load estimate `road_est`; `short_cap` inside a
+    /// run of unsettled points.
+    Point {
+        v_ref: f64,
+        f_grid: f64,
+        road_est: f64,
+        short_cap: bool,
+        soc_level: Option<f64>,
+    },
+}
+
+/// What the force landing of one grid point found.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PointOutcome {
+    /// The last settle on the speed: (map value y, F_grid − F_w).
+    pub accepted: Option<(f64, f64)>,
+    /// The cap was reached within the references.
+    pub unsettled: bool,
+    /// Settled twice at the same wrong speed: the force is beyond the powertrain.
+    pub offset: bool,
+    /// Some settle missed the speed reference.
+    pub missed_speed: bool,
+    /// Longest settling time of the point's settles [s].
+    pub settle_s: f64,
+    /// The road-load estimate after the point.
+    pub road_est: f64,
+}
+
+/// The reply to a [`SettleRequest`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SettleReply {
+    /// The anchor's settle (for a point: its last settle).
+    pub settle: Settle,
+    /// The point's outcome (None for an anchor).
+    pub point: Option<PointOutcome>,
+    /// Communication steps simulated.
+    pub steps: u64,
+    /// Model time at which the model ended the simulation, if it did.
+    pub ended_at: Option<f64>,
+}
+
+/// The settle loop: holds one model's inputs until the point is steady, the
+/// cap is hit or the vehicle leaves the region; lands the force on its grid value.
+pub struct Settler {
+    setup: SettleSetup,
+    detector: SteadyStateDetector,
+    steps: u64,
+    ended_at: Option<f64>,
+}
+
+impl Settler {
+    pub fn new(setup: SettleSetup) -> Result<Self> {
+        let detector = SteadyStateDetector::new(3, setup.comm_step_s, &setup.steady)?;
+        Ok(Settler {
+            setup,
+            detector,
+            steps: 0,
+            ended_at: None,
+        })
+    }
+
+    /// The setup this settler was made with.
+    pub fn setup(&self) -> &SettleSetup {
+        &self.setup
+    }
+
+    /// Run one request on `m`.
+    pub fn run(&mut self, m: &mut BoundModel, req: &SettleRequest) -> Result<SettleReply> {
+        self.steps = 0;
+        self.ended_at = None;
+        let (settle, point) = match *req {
+            SettleRequest::Anchor { v_ref, soc_level } => (
+                self.settle(m, v_ref, 0.0, false, false, soc_level.unwrap_or(f64::NAN))?,
+                None,
+            ),
+            SettleRequest::Point { .. } => {
+                let (s, p) = self.land(m, req)?;
+                (s, Some(p))
+            }
+        };
+        Ok(SettleReply {
+            settle,
+            point,
+            steps: self.steps,
+            ended_at: self.ended_at,
+        })
+    }
+
+    /// A request as JSON, run on `m`, its reply as JSON (what a worker process serves).
+    pub fn run_json(&mut self, m: &mut BoundModel, request: &str) -> Result<String> {
+        let req: SettleRequest =
+            serde_json::from_str(request).map_err(|e| Error::Other(format!("settle request: {e}")))?;
+        let reply = self.run(m, &req)?;
+        serde_json::to_string(&reply).map_err(|e| Error::Other(format!("settle reply: {e}")))
+    }
+
+    /// Land the force of one grid point: up to [`MAX_FORCE_CORRECTIONS`] settles.
+    fn land(&mut self, m: &mut BoundModel, req: &SettleRequest) -> Result<(Settle, PointOutcome)> {
+        let SettleRequest::Point {
+            v_ref,
+            f_grid,
+            road_est,
+            short_cap,
+            soc_level,
+        } = *req
+        else {
+            return Err(Error::Other("settle: not a point request".into()));
+        };
+        let soc_level = soc_level.unwrap_or(f64::NAN);
+        let tol_v = self.setup.tol_speed_step_mps;
+        let tol_f = self.setup.tol_force_step_n;
+        let land_tol = FORCE_LAND_FRACTION * tol_f;
+        let mut road_est = road_est;
+        let mut f_load = f_grid - road_est;
+        let mut accepted = None;
+        let mut unsettled = false;
+        let mut settle_s = 0.0;
+        let mut last_miss_v = None;
+        let mut offset = false;
+        let mut last = Settle::Unsettled;
+        for attempt in 1..=MAX_FORCE_CORRECTIONS {
+            last = self.settle(m, v_ref, f_load, true, short_cap, soc_level)?;
+            match last {
+                Settle::Outside | Settle::Ended => break,
+                // The cap was reached without leaving the region (no backwards
+                // motion, speed kept within the abort band): a limit cycle or a
+                // slow drift, e.g. an engine toggling fuel cut at a small negative
+                // load. Reported and left NaN; points beyond may still settle.
+                Settle::Unsettled => {
+                    unsettled = true;
+                    break;
+                }
+                Settle::Steady { v, f, y, elapsed_s } => {
+                    settle_s = f64::max(settle_s, elapsed_s);
+                    if (v - v_ref).abs() > SPEED_ACCEPT_FRACTION * tol_v {
+                        // Off the speed. Settled at the same wrong speed twice:
+                        // the force is beyond the powertrain (outside). Different
+                        // speeds each time: a detector firing in the lull of a
+                        // limit cycle, so try again (unsettled if it never lands).
+                        accepted = None;
+                        let same = last_miss_v.is_some_and(|p: f64| (v - p).abs() <= STEADY_OFFSET_FRACTION * tol_v);
+                        if same {
+                            offset = true;
+                            break;
+                        }
+                        last_miss_v = Some(v);
+                        continue;
+                    }
+                    road_est = f - f_load;
+                    let err = f_grid - f;
+                    accepted = Some((y, err));
+                    let accept_tol = FORCE_ACCEPT_FRACTION * tol_f;
+                    if err.abs() <= land_tol || (attempt >= FORCE_CORRECTIONS_EXACT && err.abs() <= accept_tol) {
+                        break;
+                    }
+                    f_load += err;
+                }
+            }
+        }
+        Ok((
+            last,
+            PointOutcome {
+                accepted,
+                unsettled,
+                offset,
+                missed_speed: last_miss_v.is_some(),
+                settle_s,
+                road_est,
+            },
+        ))
+    }
+
+    /// Hold the inputs until the point is steady, the cap is hit, or the vehicle leaves the region.
+    fn settle(
+        &mut self,
+        m: &mut BoundModel,
+        v_ref: f64,
+        f_load: f64,
+        is_point: bool,
+        short_cap: bool,
+        soc_level: f64,
+    ) -> Result<Settle> {
+        let setup = &self.setup;
+        let dt = setup.comm_step_s;
+        m.set(Role::SpeedRef, v_ref)?;
+        m.set(Role::WheelLoadForce, f_load)?;
+        let brakes = match setup.kind {
+            MapKind::Ice => 1.0,
+            MapKind::Em => f64::from(u8::from(f_load >= 0.0)),
+        };
+        m.set(Role::BrakeEnable, brakes)?;
+        self.detector.reset();
+        let abort_mps = 2.0 * setup.tol_speed_step_mps;
+        let fixed_steps = match setup.stop {
+            StopRule::Fixed { duration_s } => Some(((duration_s / dt).round() as usize).max(1)),
+            StopRule::Detector => None,
+        };
+        let point_cap = if short_cap {
+            (setup.steps_cap / UNSETTLED_RUN_CAP_DIVISOR).max(1)
+        } else {
+            setup.steps_cap
+        };
+        let cap = fixed_steps.unwrap_or(point_cap);
+        for k in 1..=cap {
+            let mut soc_ok = true;
+            if setup.hold_soc && soc_level.is_finite() {
+                let soc = m.get(Role::Soc)?;
+                let soc_dot = m.get(Role::SocDot)?;
+                // eq. 11 plus a proportional pull toward the level
+                m.set(Role::SocDisturbance, -soc_dot + (soc_level - soc) / SOC_HOLD_TAU_S)?;
+                soc_ok = (soc - soc_level).abs() <= SOC_HOLD_TOL;
+            }
+            if let Err(e) = m.step(dt) {
+                return match m.terminated() {
+                    Some(t) => {
+                        self.ended_at = Some(t);
+                        Ok(Settle::Ended)
+                    }
+                    None => Err(e),
+                };
+            }
+            self.steps += 1;
+            let v = m.get(Role::WheelSpeed)?;
+            let f = m.get(Role::WheelForce)?;
+            let y = match setup.kind {
+                MapKind::Ice => m.get(Role::FuelFlow)?,
+                MapKind::Em => m.get(Role::SocDot)?,
+            };
+            // Moving backwards (paper 3.6.1, case 1); a little slack at standstill.
+            if v < -(0.5 * setup.tol_speed_step_mps).min(0.1) || (v_ref > 0.0 && v < 0.0) {
+                return Ok(Settle::Outside);
+            }
+            if is_point && (v - v_ref).abs() > abort_mps {
+                return Ok(Settle::Outside);
+            }
+            let z = [y, v, f];
+            let fired = self.detector.push(&z);
+            let done = match fixed_steps {
+                Some(n) => k >= n,
+                None => fired && soc_ok,
+            };
+            if done {
+                return Ok(Settle::Steady {
+                    v,
+                    f,
+                    y,
+                    elapsed_s: k as f64 * dt,
+                });
+            }
+        }
+        Ok(Settle::Unsettled)
+    }
 }
 
 /// Runs chains of one grid on one model instance.
@@ -131,12 +423,13 @@ pub struct ChainRunner<'a> {
     m: BoundModel,
     grid: &'a MapGrid,
     settings: &'a SimplifySettings,
-    stop: StopRule,
     hold_soc: bool,
     soc_level: f64,
-    detector: SteadyStateDetector,
+    /// The settle loop, here beside the model.
+    settler: Settler,
+    /// The model runs the settle loop in its own process (set up there).
+    remote: bool,
     simulated_s: f64,
-    steps_cap: usize,
     /// Model time at which the model ended the simulation in this chain.
     ended_at: Option<f64>,
 }
@@ -174,7 +467,10 @@ impl<'a> ChainRunner<'a> {
         }
     }
 
-    pub fn new(m: BoundModel, grid: &'a MapGrid, settings: &'a SimplifySettings, stop: StopRule) -> Result<Self> {
+    /// A runner of `grid`'s chains on `m`. A model that offers a
+    /// [`crate::model::RemoteLoop`] (an FMU in a worker process) gets the
+    /// settle loop set up in its own process; any other runs it here.
+    pub fn new(mut m: BoundModel, grid: &'a MapGrid, settings: &'a SimplifySettings, stop: StopRule) -> Result<Self> {
         m.require(Self::required_roles(grid.kind), &format!("the {} map", grid.kind))?;
         // Floors of z_max for v_w and F_w at one grid step, so that a point
         // near 0 m/s or 0 N is judged on changes relative to the grid spacing.
@@ -184,21 +480,89 @@ impl<'a> ChainRunner<'a> {
             grid.tol_speed_step_mps,
             grid.tol_force_step_n,
         ];
-        let detector = SteadyStateDetector::new(3, settings.comm_step_s, &params)?;
         let hold_soc = m.has(Role::Soc) && m.has(Role::SocDot) && m.has(Role::SocDisturbance);
         let steps_cap = (settings.point_time_cap_s / settings.comm_step_s).ceil().max(1.0) as usize;
+        let setup = SettleSetup {
+            kind: grid.kind,
+            comm_step_s: settings.comm_step_s,
+            steps_cap,
+            tol_speed_step_mps: grid.tol_speed_step_mps,
+            tol_force_step_n: grid.tol_force_step_n,
+            stop,
+            hold_soc,
+            steady: params,
+            spec: m.spec().clone(),
+        };
+        let settler = Settler::new(setup)?;
+        let name = m.name().to_string();
+        let remote = match m.remote() {
+            Some(r) => {
+                let json =
+                    serde_json::to_string(settler.setup()).map_err(|e| Error::Other(format!("settle setup: {e}")))?;
+                r.call("settle-setup", &json).map_err(|e| Error::Model {
+                    model: name,
+                    message: format!("settle-setup: {}", e.0),
+                })?;
+                true
+            }
+            None => false,
+        };
         Ok(ChainRunner {
             m,
             grid,
             settings,
-            stop,
             hold_soc,
             soc_level: f64::NAN,
-            detector,
+            settler,
+            remote,
             simulated_s: 0.0,
-            steps_cap,
             ended_at: None,
         })
+    }
+
+    /// Whether the settle loop runs in the model's own process.
+    pub fn settles_remotely(&self) -> bool {
+        self.remote
+    }
+
+    /// One request to the settle loop, here or in the model's process; the
+    /// simulated time and the model's end are booked here.
+    fn settle_request(&mut self, req: SettleRequest) -> Result<SettleReply> {
+        let reply = if self.remote {
+            let json = serde_json::to_string(&req).map_err(|e| Error::Other(format!("settle request: {e}")))?;
+            let name = self.m.name().to_string();
+            let remote = self
+                .m
+                .remote()
+                .ok_or_else(|| Error::Other("the model no longer runs the settle loop".into()))?;
+            let text = remote.call("settle", &json).map_err(|e| Error::Model {
+                model: name,
+                message: format!("settle: {}", e.0),
+            })?;
+            serde_json::from_str::<SettleReply>(&text)
+                .map_err(|e| Error::Other(format!("settle reply '{text}': {e}")))?
+        } else {
+            self.settler.run(&mut self.m, &req)?
+        };
+        // Added step by step, as a loop here would: the same sum either way.
+        let dt = self.settings.comm_step_s;
+        for _ in 0..reply.steps {
+            self.simulated_s += dt;
+        }
+        if let Some(t) = reply.ended_at {
+            self.ended_at = Some(t);
+        }
+        Ok(reply)
+    }
+
+    fn soc_level_opt(&self) -> Option<f64> {
+        self.soc_level.is_finite().then_some(self.soc_level)
+    }
+
+    /// Settle at zero load at `v_ref` (an anchor).
+    fn anchor(&mut self, v_ref: f64) -> Result<Settle> {
+        let soc_level = self.soc_level_opt();
+        Ok(self.settle_request(SettleRequest::Anchor { v_ref, soc_level })?.settle)
     }
 
     /// Run one chain from the model's initial state. `prior[p]` (refinement)
@@ -256,7 +620,7 @@ impl<'a> ChainRunner<'a> {
                 continue;
             }
             // The anchor: the settled zero-load point of this speed, where the road load is measured.
-            let anchor = self.settle(v_ref, 0.0, false, false)?;
+            let anchor = self.anchor(v_ref)?;
             if self.ended_at.is_some() {
                 self.note_end(&mut out, grid.speed(vi));
                 break;
@@ -287,7 +651,7 @@ impl<'a> ChainRunner<'a> {
                 Some(s) => self.m.restore_state(s)?,
                 // Without snapshots, go back to the zero-load point by simulating.
                 None => {
-                    self.settle(v_ref, 0.0, false, false)?;
+                    self.anchor(v_ref)?;
                 }
             }
             let lo = self.run_points(chain, vi, f_road, (0..zf).rev().collect(), prior, &mut out)?;
@@ -304,7 +668,7 @@ impl<'a> ChainRunner<'a> {
             match &saved {
                 Some(s) => self.m.restore_state(s)?,
                 None => {
-                    self.settle(v_ref, 0.0, false, false)?;
+                    self.anchor(v_ref)?;
                 }
             }
             out.ranges[vi] = match (lo, hi) {
@@ -343,7 +707,6 @@ impl<'a> ChainRunner<'a> {
     ) -> Result<Option<usize>> {
         let grid = self.grid;
         let v_ref = speed_reference(grid.speed(vi), grid.tol_speed_step_mps);
-        let land_tol = FORCE_LAND_FRACTION * grid.tol_force_step_n;
         let mut road_est = f_road;
         let mut last = None;
         let mut unsettled_run = 0usize;
@@ -364,60 +727,26 @@ impl<'a> ChainRunner<'a> {
                 Prior::Unknown => {}
             }
             let f_grid = grid.force(fi);
-            let mut f_load = f_grid - road_est;
             out.simulated_points += 1;
-            let mut accepted = None;
-            let mut unsettled = false;
-            let mut settle_s = 0.0;
-            let mut last_miss_v = None;
-            let mut offset = false;
-            for attempt in 1..=MAX_FORCE_CORRECTIONS {
-                let short = unsettled_run > 0;
-                match self.settle(v_ref, f_load, true, short)? {
-                    Settle::Outside | Settle::Ended => break,
-                    // The cap was reached without leaving the region (no backwards
-                    // motion, speed kept within the abort band): a limit cycle or a
-                    // slow drift, e.g. an engine toggling fuel cut at a small negative
-                    // load. Reported and left NaN; points beyond may still settle.
-                    Settle::Unsettled => {
-                        unsettled = true;
-                        break;
-                    }
-                    Settle::Steady { v, f, y, elapsed_s } => {
-                        settle_s = f64::max(settle_s, elapsed_s);
-                        if (v - v_ref).abs() > SPEED_ACCEPT_FRACTION * grid.tol_speed_step_mps {
-                            // Off the speed. Settled at the same wrong speed twice:
-                            // the force is beyond the powertrain (outside). Different
-                            // speeds each time: a detector firing in the lull of a
-                            // limit cycle, so try again (unsettled if it never lands).
-                            accepted = None;
-                            let same = last_miss_v.is_some_and(|p: f64| {
-                                (v - p).abs() <= STEADY_OFFSET_FRACTION * grid.tol_speed_step_mps
-                            });
-                            if same {
-                                offset = true;
-                                break;
-                            }
-                            last_miss_v = Some(v);
-                            continue;
-                        }
-                        road_est = f - f_load;
-                        let err = f_grid - f;
-                        accepted = Some((y, err));
-                        let accept_tol = FORCE_ACCEPT_FRACTION * grid.tol_force_step_n;
-                        if err.abs() <= land_tol || (attempt >= FORCE_CORRECTIONS_EXACT && err.abs() <= accept_tol) {
-                            break;
-                        }
-                        f_load += err;
-                    }
-                }
-            }
+            let req = SettleRequest::Point {
+                v_ref,
+                f_grid,
+                road_est,
+                short_cap: unsettled_run > 0,
+                soc_level: self.soc_level_opt(),
+            };
+            let o = self
+                .settle_request(req)?
+                .point
+                .ok_or_else(|| Error::Other("settle reply without a point outcome".into()))?;
+            road_est = o.road_est;
+            let (accepted, mut unsettled, offset, settle_s) = (o.accepted, o.unsettled, o.offset, o.settle_s);
             if self.ended_at.is_some() {
                 // Not a test: the model ended before the point was decided.
                 out.simulated_points -= 1;
                 break;
             }
-            if accepted.is_none() && !unsettled && !offset && last_miss_v.is_some() {
+            if accepted.is_none() && !unsettled && !offset && o.missed_speed {
                 unsettled = true;
             }
             match accepted {
@@ -458,80 +787,6 @@ impl<'a> ChainRunner<'a> {
         }
         out.unsettled_beyond_limit.append(&mut pending);
         Ok(last)
-    }
-
-    /// Hold the inputs until the point is steady, the cap is hit, or the vehicle leaves the region.
-    fn settle(&mut self, v_ref: f64, f_load: f64, is_point: bool, short_cap: bool) -> Result<Settle> {
-        let dt = self.settings.comm_step_s;
-        let grid = self.grid;
-        let m = &mut self.m;
-        m.set(Role::SpeedRef, v_ref)?;
-        m.set(Role::WheelLoadForce, f_load)?;
-        let brakes = match grid.kind {
-            MapKind::Ice => 1.0,
-            MapKind::Em => f64::from(u8::from(f_load >= 0.0)),
-        };
-        m.set(Role::BrakeEnable, brakes)?;
-        self.detector.reset();
-        let abort_mps = 2.0 * grid.tol_speed_step_mps;
-        let fixed_steps = match self.stop {
-            StopRule::Fixed { duration_s } => Some(((duration_s / dt).round() as usize).max(1)),
-            StopRule::Detector => None,
-        };
-        let point_cap = if short_cap {
-            (self.steps_cap / UNSETTLED_RUN_CAP_DIVISOR).max(1)
-        } else {
-            self.steps_cap
-        };
-        let cap = fixed_steps.unwrap_or(point_cap);
-        for k in 1..=cap {
-            let mut soc_ok = true;
-            if self.hold_soc && self.soc_level.is_finite() {
-                let soc = m.get(Role::Soc)?;
-                let soc_dot = m.get(Role::SocDot)?;
-                // eq. 11 plus a proportional pull toward the level
-                m.set(Role::SocDisturbance, -soc_dot + (self.soc_level - soc) / SOC_HOLD_TAU_S)?;
-                soc_ok = (soc - self.soc_level).abs() <= SOC_HOLD_TOL;
-            }
-            if let Err(e) = m.step(dt) {
-                return match m.terminated() {
-                    Some(t) => {
-                        self.ended_at = Some(t);
-                        Ok(Settle::Ended)
-                    }
-                    None => Err(e),
-                };
-            }
-            self.simulated_s += dt;
-            let v = m.get(Role::WheelSpeed)?;
-            let f = m.get(Role::WheelForce)?;
-            let y = match grid.kind {
-                MapKind::Ice => m.get(Role::FuelFlow)?,
-                MapKind::Em => m.get(Role::SocDot)?,
-            };
-            // Moving backwards (paper 3.6.1, case 1); a little slack at standstill.
-            if v < -(0.5 * grid.tol_speed_step_mps).min(0.1) || (v_ref > 0.0 && v < 0.0) {
-                return Ok(Settle::Outside);
-            }
-            if is_point && (v - v_ref).abs() > abort_mps {
-                return Ok(Settle::Outside);
-            }
-            let z = [y, v, f];
-            let fired = self.detector.push(&z);
-            let done = match fixed_steps {
-                Some(n) => k >= n,
-                None => fired && soc_ok,
-            };
-            if done {
-                return Ok(Settle::Steady {
-                    v,
-                    f,
-                    y,
-                    elapsed_s: k as f64 * dt,
-                });
-            }
-        }
-        Ok(Settle::Unsettled)
     }
 }
 
