@@ -4,6 +4,8 @@
 usage: simulate.py model.fmu [--start-time T0] [--stop-time T] [--step H]
                    [--input in.csv] [--start name=value ...]
                    [--variables a,b,...] [--final a,b,...]
+                   [--early-return] [--event-mode]
+                   [--me [--relative-tolerance R]]
                    (--output out.csv | --raw out.f64)
 
 Same conventions as `capsimo fmu simulate`: input CSV with a `time` column
@@ -16,7 +18,10 @@ table as little-endian float64, row after row (fast for long runs).
 --variables '' records no variable (only the time: FMPy's loop at its
 fastest); --final then writes `name,value` of the given variables at the end
 of the run (read from the instance FMPy stepped) to stdout. The wall time of
-FMPy's simulate_fmu goes to stderr.
+FMPy's simulate_fmu goes to stderr. A start value with spaces is an array
+("1 2 3"). --early-return and --event-mode are FMPy's early_return_allowed
+and use_event_mode (FMI 3.0 co-simulation); --me runs the Model Exchange
+interface with FMPy's CVode (relative tolerance --relative-tolerance).
 """
 import argparse
 import csv
@@ -39,7 +44,12 @@ def main():
     p.add_argument("--final")
     p.add_argument("--output")
     p.add_argument("--raw")
+    p.add_argument("--early-return", action="store_true")
+    p.add_argument("--event-mode", action="store_true")
+    p.add_argument("--me", action="store_true")
+    p.add_argument("--relative-tolerance", type=float)
     a = p.parse_args()
+    fmi_type = "ModelExchange" if a.me else "CoSimulation"
 
     md = fmpy.read_model_description(a.fmu, validate=True)
     if a.variables is not None:
@@ -51,7 +61,7 @@ def main():
     start_values = {}
     for s in a.start:
         name, value = s.split("=", 1)
-        start_values[name] = float(value)
+        start_values[name] = value if " " in value.strip() else float(value)
 
     signals = None
     if a.input:
@@ -64,13 +74,17 @@ def main():
     instance = None
     if a.final:
         unzipdir = fmpy.extract(a.fmu)
-        instance = fmpy.instantiate_fmu(unzipdir, md, fmi_type="CoSimulation")
+        instance = fmpy.instantiate_fmu(unzipdir, md, fmi_type=fmi_type,
+                                        early_return_allowed=a.early_return, event_mode_used=a.event_mode)
     t = time.perf_counter()
     result = fmpy.simulate_fmu(
         a.fmu,
         fmu_instance=instance,
         terminate=instance is None,
-        fmi_type="CoSimulation",
+        fmi_type=fmi_type,
+        early_return_allowed=a.early_return,
+        use_event_mode=a.event_mode,
+        relative_tolerance=a.relative_tolerance,
         start_time=a.start_time,
         stop_time=a.stop_time,
         output_interval=a.step,
@@ -84,8 +98,9 @@ def main():
         by_name = {v.name: v for v in md.modelVariables}
         for name in a.final.split(","):
             v = by_name[name]
-            if v.type == "Real":
-                value = repr(float(instance.getReal([v.valueReference])[0]))
+            if v.type in ("Real", "Float64"):
+                get = instance.getReal if md.fmiVersion == "2.0" else instance.getFloat64
+                value = repr(float(get([v.valueReference])[0]))
             elif v.type == "Boolean":
                 value = "true" if instance.getBoolean([v.valueReference])[0] else "false"
             else:

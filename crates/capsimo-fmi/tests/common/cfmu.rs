@@ -187,3 +187,97 @@ pub fn truncated_fmu(cc: &Path, dir: &Path) -> PathBuf {
         "faulty",
     )
 }
+
+pub const STEPPER3_TOKEN: &str = "{stepper3-0000-0000-0000-000000000001}";
+
+/// modelDescription.xml (FMI 3.0) of stepper3.c; `variable` is its
+/// canHandleVariableCommunicationStepSize, `extra` more variables (a clock),
+/// `experiment` an optional `<DefaultExperiment .../>`.
+pub fn stepper3_description(variable: bool, experiment: &str, extra: &str) -> String {
+    format!(
+        r#"<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="3.0" modelName="stepper3" instantiationToken="{STEPPER3_TOKEN}" generationTool="capsimo tests (C)" variableNamingConvention="structured">
+  <CoSimulation modelIdentifier="stepper3" canHandleVariableCommunicationStepSize="{variable}" hasEventMode="true"
+                mightReturnEarlyFromDoStep="true" canGetAndSetFMUState="true" canSerializeFMUState="true"/>
+  <UnitDefinitions>
+    <Unit name="s"><BaseUnit s="1"/><DisplayUnit name="ms" factor="1000"/></Unit>
+    <Unit name="1/s"><BaseUnit s="-1"/></Unit>
+  </UnitDefinitions>
+  <TypeDefinitions>
+    <Float64Type name="Time" unit="s" displayUnit="ms"/>
+    <EnumerationType name="Level"><Item name="low" value="1"/><Item name="high" value="2"/></EnumerationType>
+  </TypeDefinitions>
+  {experiment}
+  <ModelVariables>
+    <Float64 name="time" valueReference="0" causality="independent" variability="continuous" declaredType="Time"/>
+    <Float64 name="x" valueReference="1" causality="output" variability="continuous" initial="exact" start="0"/>
+    <Float64 name="u" valueReference="2" causality="input" variability="continuous" start="0"/>
+    <Int32 name="n" valueReference="3" causality="input" variability="discrete" start="0"/>
+    <Boolean name="b" valueReference="4" causality="input" variability="discrete" start="true"/>
+    <Int8 name="k8" valueReference="5" causality="input" variability="discrete" start="0" min="-100" max="100"/>
+    <Float64 name="w" valueReference="6" causality="input" variability="continuous" start="0 0 0"><Dimension start="3"/></Float64>
+    <Float32 name="f32" valueReference="7" causality="input" variability="continuous" start="0"/>
+    <Float64 name="a" valueReference="8" causality="parameter" variability="fixed" start="1" min="0.01" max="100" unit="1/s"/>
+    <Float64 name="t_end" valueReference="9" causality="parameter" variability="fixed" start="1e300" declaredType="Time"/>
+    <Float64 name="t_discard" valueReference="10" causality="parameter" variability="fixed" start="1e300" declaredType="Time"/>
+    <Float64 name="t_event" valueReference="11" causality="parameter" variability="fixed" start="1e300" declaredType="Time"/>
+    <Float64 name="period" valueReference="12" causality="parameter" variability="fixed" start="1e300" declaredType="Time"/>
+    <Int32 name="end_mode" valueReference="13" causality="parameter" variability="fixed" start="0"/>
+    <UInt32 name="count" valueReference="14" causality="output" variability="discrete" initial="calculated"/>
+    <Float64 name="last_h" valueReference="15" causality="output" variability="discrete" initial="calculated" declaredType="Time"/>
+    <Float64 name="t_now" valueReference="16" causality="output" variability="discrete" initial="calculated" declaredType="Time"/>
+    <Float64 name="t_start" valueReference="17" causality="output" variability="discrete" initial="calculated" declaredType="Time"/>
+    <Float64 name="tol" valueReference="18" causality="output" variability="discrete" initial="calculated"/>
+    <Int64 name="events" valueReference="19" causality="output" variability="discrete" initial="calculated"/>
+    <UInt16 name="ticks" valueReference="20" causality="output" variability="discrete" initial="calculated"/>
+    <Float32 name="y" valueReference="21" causality="output" variability="continuous" initial="calculated"/>
+    <Float64 name="pair" valueReference="22" causality="output" variability="continuous" initial="calculated"><Dimension start="2"/></Float64>
+    <Enumeration name="level" valueReference="23" causality="output" variability="discrete" initial="calculated" declaredType="Level"/>
+    <UInt8 name="early" valueReference="24" causality="output" variability="discrete" initial="calculated"/>
+    <Boolean name="on" valueReference="25" causality="output" variability="discrete" initial="calculated"/>
+    <Int16 name="neg" valueReference="26" causality="output" variability="discrete" initial="calculated"/>
+    <UInt64 name="big" valueReference="27" causality="output" variability="discrete" initial="calculated"/>
+    {extra}
+  </ModelVariables>
+  <ModelStructure>
+    <Output valueReference="1"/><Output valueReference="14"/><Output valueReference="15"/><Output valueReference="16"/>
+    <Output valueReference="17"/><Output valueReference="18"/><Output valueReference="19"/><Output valueReference="20"/>
+    <Output valueReference="21"/><Output valueReference="22"/><Output valueReference="23"/><Output valueReference="24"/>
+    <Output valueReference="25"/><Output valueReference="26"/><Output valueReference="27"/>
+  </ModelStructure>
+</fmiModelDescription>"#
+    )
+}
+
+/// stepper3.fmu (FMI 3.0) in `dir`, built with the C compiler `cc`; `extra`
+/// variables go into its description (for a clock), `tag` names the file.
+pub fn stepper3_fmu(cc: &Path, dir: &Path, variable: bool, experiment: &str, extra: &str, tag: &str) -> PathBuf {
+    let vtag = if variable { "var" } else { "fixed" };
+    let lib = compile(
+        cc,
+        dir,
+        "stepper3.c",
+        &[if variable {
+            "-DVARIABLE_STEP=1"
+        } else {
+            "-DVARIABLE_STEP=0"
+        }],
+        &format!("stepper3-{vtag}.so"),
+    );
+    let path = dir.join(format!("stepper3-{vtag}{tag}.fmu"));
+    write(
+        &path,
+        &[
+            Entry::Bytes {
+                name: "modelDescription.xml".into(),
+                data: stepper3_description(variable, experiment, extra).into_bytes(),
+            },
+            Entry::File {
+                name: "binaries/x86_64-linux/stepper3.so".into(),
+                path: lib,
+            },
+        ],
+    )
+    .unwrap();
+    path
+}
