@@ -119,6 +119,9 @@ enum MeSnapshot {
         h: f64,
         k: u64,
         next_time_event: Option<f64>,
+        /// The integrator's next step size (a restored run continues as the saved one would).
+        step_hint: f64,
+        inputs_changed: bool,
     },
     /// Everything set and stepped since the last reset (replayed from a reset).
     Replay { uid: u64, ops: Vec<Op> },
@@ -799,6 +802,8 @@ impl DynamicModel for MeInstance {
                 h: self.h,
                 k: self.k,
                 next_time_event: self.next_time_event,
+                step_hint: self.integ.step_hint(),
+                inputs_changed: self.inputs_changed,
             })));
         }
         Ok(SavedState(Box::new(MeSnapshot::Replay {
@@ -820,6 +825,8 @@ impl DynamicModel for MeInstance {
                 h,
                 k,
                 next_time_event,
+                step_hint,
+                inputs_changed,
             } => {
                 self.core.restore_fmu_state(fmu, self.time).map_err(model_err)?;
                 self.core.mode = Mode::Stepping;
@@ -831,9 +838,9 @@ impl DynamicModel for MeInstance {
                 self.terminated = None;
                 self.fresh = false;
                 self.since_init.clear();
-                self.inputs_changed = false;
                 self.read_back(true, true).map_err(model_err)?;
-                self.integ.restart();
+                self.inputs_changed = *inputs_changed;
+                self.integ.set_step_hint(*step_hint);
                 Ok(())
             }
             MeSnapshot::Replay { uid, ops } => {

@@ -177,6 +177,16 @@ impl Integrator {
         self.h_next = 0.0;
     }
 
+    /// The next step size to try (0: chosen afresh), for saved states.
+    pub fn step_hint(&self) -> f64 {
+        self.h_next
+    }
+
+    /// Continue with the step size of a saved state.
+    pub fn set_step_hint(&mut self, h: f64) {
+        self.h_next = h;
+    }
+
     /// Integrate `x` from `*t` to `t_end` (or to the first event): on return
     /// `*t` and `x` are where the integration stopped, and the system was
     /// last evaluated there (derivatives or indicators at the final point).

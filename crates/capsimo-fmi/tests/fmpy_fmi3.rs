@@ -53,8 +53,8 @@ const FMPY_RECORD: [&str; 15] = [
 ];
 /// ... and capsimo's signals (arrays by element), in the same column order.
 const RECORD: [&str; 16] = [
-    "x", "count", "last_h", "t_now", "t_start", "tol", "events", "ticks", "y", "pair[1]", "pair[2]", "level",
-    "early", "on", "neg", "big",
+    "x", "count", "last_h", "t_now", "t_start", "tol", "events", "ticks", "y", "pair[1]", "pair[2]", "level", "early",
+    "on", "neg", "big",
 ];
 
 struct Case<'a> {
@@ -257,9 +257,17 @@ fn typed_inputs_arrays_and_jumps_step_as_in_fmpy() {
             assert!(matches!(run.end, RunEnd::Completed), "{:?}", run.end);
             assert_same(&run.trajectory.rows, &theirs, &format!("variable step {variable}"));
         }
-        assert_eq!(col(&theirs, "pair[2]").last(), Some(&1.25), "the array start values reached the FMU");
+        assert_eq!(
+            col(&theirs, "pair[2]").last(),
+            Some(&1.25),
+            "the array start values reached the FMU"
+        );
         let rows = theirs.len();
-        assert_eq!(rows, if variable { 16 + 2 } else { 16 }, "rows (events between grid points)");
+        assert_eq!(
+            rows,
+            if variable { 16 + 2 } else { 16 },
+            "rows (events between grid points)"
+        );
     }
 }
 

@@ -281,3 +281,231 @@ pub fn stepper3_fmu(cc: &Path, dir: &Path, variable: bool, experiment: &str, ext
     .unwrap();
     path
 }
+
+/// The Model Exchange models of me_models.c.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MeModel {
+    Ball = 1,
+    Ticker = 2,
+    StepEvents = 3,
+    Dyno = 4,
+}
+
+/// (name, value reference, type, causality, variability, initial, start, derivative of (vr)).
+type MeVar = (
+    &'static str,
+    u32,
+    &'static str,
+    &'static str,
+    &'static str,
+    &'static str,
+    &'static str,
+    Option<u32>,
+);
+
+fn me_model_vars(m: MeModel) -> (&'static str, &'static str, usize, Vec<MeVar>) {
+    let c = "continuous";
+    match m {
+        MeModel::Ball => (
+            "ball",
+            "{ball-0000-0000-0000-000000000001}",
+            1,
+            vec![
+                ("h", 0, "Real", "output", c, "exact", "1", None),
+                ("der(h)", 1, "Real", "local", c, "calculated", "", Some(0)),
+                ("v", 2, "Real", "output", c, "exact", "0", None),
+                ("der(v)", 3, "Real", "local", c, "calculated", "", Some(2)),
+                ("g", 4, "Real", "parameter", "fixed", "exact", "9.81", None),
+                ("e", 5, "Real", "parameter", "fixed", "exact", "0.7", None),
+                ("bounces", 6, "Integer", "output", "discrete", "calculated", "", None),
+                ("v_min", 7, "Real", "parameter", "fixed", "exact", "0.1", None),
+                (
+                    "discard_below",
+                    8,
+                    "Real",
+                    "parameter",
+                    "fixed",
+                    "exact",
+                    "-1e300",
+                    None,
+                ),
+                ("diverge", 9, "Integer", "parameter", "fixed", "exact", "0", None),
+            ],
+        ),
+        MeModel::Ticker => (
+            "ticker",
+            "{ticker-000-0000-0000-000000000002}",
+            0,
+            vec![
+                ("x", 0, "Real", "output", c, "exact", "0", None),
+                ("der(x)", 1, "Real", "local", c, "calculated", "", Some(0)),
+                ("k", 2, "Real", "parameter", "fixed", "exact", "2", None),
+                ("T", 3, "Real", "parameter", "fixed", "exact", "0.3", None),
+                ("s", 4, "Integer", "output", "discrete", "calculated", "", None),
+                ("ticks", 5, "Integer", "output", "discrete", "calculated", "", None),
+                ("u", 6, "Real", "input", c, "", "0", None),
+            ],
+        ),
+        MeModel::StepEvents => (
+            "stepev",
+            "{stepev-000-0000-0000-000000000003}",
+            0,
+            vec![
+                ("x", 0, "Real", "output", c, "exact", "0", None),
+                ("der(x)", 1, "Real", "local", c, "calculated", "", Some(0)),
+                ("r", 2, "Real", "parameter", "fixed", "exact", "1", None),
+                ("dx", 3, "Real", "parameter", "fixed", "exact", "0.1", None),
+                ("events", 4, "Integer", "output", "discrete", "calculated", "", None),
+                ("x_last", 5, "Real", "local", "discrete", "calculated", "", None),
+            ],
+        ),
+        MeModel::Dyno => (
+            "dyno",
+            "{dyno-00000-0000-0000-000000000004}",
+            0,
+            vec![
+                ("wheel_speed", 0, "Real", "output", c, "exact", "0", None),
+                ("der(wheel_speed)", 1, "Real", "local", c, "calculated", "", Some(0)),
+                ("soc", 2, "Real", "output", c, "exact", "0.6", None),
+                ("der(soc)", 3, "Real", "local", c, "calculated", "", Some(2)),
+                ("speed_ref", 4, "Real", "input", c, "", "0", None),
+                ("wheel_load_force", 5, "Real", "input", c, "", "0", None),
+                ("soc_disturbance", 6, "Real", "input", c, "", "0", None),
+                ("gear_request", 7, "Integer", "input", "discrete", "", "1", None),
+                ("ice_enable", 8, "Boolean", "input", "discrete", "", "true", None),
+                ("em_enable", 9, "Boolean", "input", "discrete", "", "true", None),
+                ("brake_enable", 10, "Boolean", "input", "discrete", "", "true", None),
+                ("gear", 11, "Integer", "output", "discrete", "calculated", "", None),
+                ("fuel_flow", 12, "Real", "output", c, "calculated", "", None),
+                ("wheel_force", 13, "Real", "output", c, "calculated", "", None),
+                ("soc_dot", 14, "Real", "output", c, "calculated", "", None),
+                ("mass", 15, "Real", "parameter", "fixed", "exact", "1200", None),
+                ("tau_v", 16, "Real", "parameter", "fixed", "exact", "0.5", None),
+                ("c0", 17, "Real", "parameter", "fixed", "exact", "0.0002", None),
+                ("c1", 18, "Real", "parameter", "fixed", "exact", "7.8e-8", None),
+                ("eta", 19, "Real", "parameter", "fixed", "exact", "0.9", None),
+                ("energy", 20, "Real", "parameter", "fixed", "exact", "1.8e7", None),
+                ("cr", 21, "Real", "parameter", "fixed", "exact", "0.01", None),
+                ("cda", 22, "Real", "parameter", "fixed", "exact", "0.6", None),
+            ],
+        ),
+    }
+}
+
+/// modelDescription.xml of a model of me_models.c, FMI 2.0 or 3.0; `caps`
+/// are more attributes of `<ModelExchange>`.
+pub fn me_description(m: MeModel, fmi3: bool, caps: &str) -> String {
+    let (id, token, nz, vars) = me_model_vars(m);
+    let index = |vr: u32| vars.iter().position(|v| v.1 == vr).unwrap() + 1;
+    let cis = m == MeModel::StepEvents;
+    let mut x = String::new();
+    if !fmi3 {
+        x.push_str(&format!(
+            r#"<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="{id}" guid="{token}" generationTool="capsimo tests (C)" numberOfEventIndicators="{nz}">
+  <ModelExchange modelIdentifier="{id}" completedIntegratorStepNotNeeded="{}" canGetAndSetFMUstate="true" {caps}/>
+  <ModelVariables>
+"#,
+            !cis
+        ));
+        for (name, vr, t, caus, var, init, start, der) in &vars {
+            let init = if init.is_empty() {
+                String::new()
+            } else {
+                format!(" initial=\"{init}\"")
+            };
+            let start = if start.is_empty() {
+                String::new()
+            } else {
+                format!(" start=\"{start}\"")
+            };
+            let der = der.map(|d| format!(" derivative=\"{}\"", index(d))).unwrap_or_default();
+            x.push_str(&format!(
+                "    <ScalarVariable name=\"{name}\" valueReference=\"{vr}\" causality=\"{caus}\" variability=\"{var}\"{init}><{t}{start}{der}/></ScalarVariable>\n"
+            ));
+        }
+        x.push_str("  </ModelVariables>\n  <ModelStructure>\n    <Outputs>");
+        for v in vars.iter().filter(|v| v.3 == "output") {
+            x.push_str(&format!("<Unknown index=\"{}\"/>", index(v.1)));
+        }
+        x.push_str("</Outputs>\n    <Derivatives>");
+        for v in vars.iter().filter(|v| v.7.is_some()) {
+            x.push_str(&format!("<Unknown index=\"{}\"/>", index(v.1)));
+        }
+        x.push_str("</Derivatives>\n  </ModelStructure>\n</fmiModelDescription>\n");
+    } else {
+        x.push_str(&format!(
+            r#"<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="3.0" modelName="{id}" instantiationToken="{token}" generationTool="capsimo tests (C)">
+  <ModelExchange modelIdentifier="{id}" needsCompletedIntegratorStep="{cis}" canGetAndSetFMUState="true" {caps}/>
+  <ModelVariables>
+    <Float64 name="time" valueReference="31" causality="independent" variability="continuous"/>
+"#
+        ));
+        for (name, vr, t, caus, var, init, start, der) in &vars {
+            let t3 = match *t {
+                "Real" => "Float64",
+                "Integer" => "Int32",
+                other => other,
+            };
+            let init = if init.is_empty() {
+                String::new()
+            } else {
+                format!(" initial=\"{init}\"")
+            };
+            let start = if start.is_empty() {
+                String::new()
+            } else {
+                format!(" start=\"{start}\"")
+            };
+            let der = der.map(|d| format!(" derivative=\"{d}\"")).unwrap_or_default();
+            x.push_str(&format!(
+                "    <{t3} name=\"{name}\" valueReference=\"{vr}\" causality=\"{caus}\" variability=\"{var}\"{init}{start}{der}/>\n"
+            ));
+        }
+        x.push_str("  </ModelVariables>\n  <ModelStructure>\n");
+        for v in vars.iter().filter(|v| v.3 == "output") {
+            x.push_str(&format!("    <Output valueReference=\"{}\"/>\n", v.1));
+        }
+        for v in vars.iter().filter(|v| v.7.is_some()) {
+            x.push_str(&format!(
+                "    <ContinuousStateDerivative valueReference=\"{}\"/>\n",
+                v.1
+            ));
+        }
+        if nz > 0 {
+            x.push_str("    <EventIndicator valueReference=\"0\"/>\n");
+        }
+        x.push_str("  </ModelStructure>\n</fmiModelDescription>\n");
+    }
+    x
+}
+
+/// A Model Exchange FMU of me_models.c in `dir` (FMI 3.0 when `fmi3`).
+pub fn me_fmu(cc: &Path, dir: &Path, m: MeModel, fmi3: bool, caps: &str, tag: &str) -> PathBuf {
+    let (id, _, _, _) = me_model_vars(m);
+    let v = if fmi3 { "3" } else { "2" };
+    let model = format!("-DMODEL={}", m as u8);
+    let mut defines = vec![model.as_str()];
+    if fmi3 {
+        defines.push("-DFMI3");
+    }
+    let lib = compile(cc, dir, "me_models.c", &defines, &format!("{id}-{v}.so"));
+    let platform = if fmi3 { "x86_64-linux" } else { "linux64" };
+    let path = dir.join(format!("{id}-fmi{v}{tag}.fmu"));
+    write(
+        &path,
+        &[
+            Entry::Bytes {
+                name: "modelDescription.xml".into(),
+                data: me_description(m, fmi3, caps).into_bytes(),
+            },
+            Entry::File {
+                name: format!("binaries/{platform}/{id}.so"),
+                path: lib,
+            },
+        ],
+    )
+    .unwrap();
+    path
+}
