@@ -15,7 +15,6 @@
 #[path = "common/cfmu.rs"]
 mod cfmu;
 
-use capsimo::model::DynamicModel;
 use capsimo_fmi::me::{simulate_me, MeSlave};
 use capsimo_fmi::simulate::{Experiment, InputTable, Inputs, Interpolation, Run, RunEnd, ValueKind};
 use capsimo_fmi::worker::{WorkerCommand, WorkerInstance, WorkerOptions};
@@ -449,5 +448,122 @@ fn saved_states_through_fmu_states_and_by_replay() {
             })
             .collect();
         assert_eq!(tail, again, "FMI 3 {fmi3}, {tag}: the continuation after restore");
+    }
+}
+
+/// Map generation through a Model Exchange FMU: a vehicle on a dynamometer
+/// whose steady state is known (v = speed_ref, F_w = the landed force, fuel
+/// and d soc/dt algebraic in them) gives its analytic maps within the
+/// solver's tolerance, every grid point of both maps (the dyno has no limits).
+/// Its speed lag is fast (tau_v = 0.02 s), so that by the time the
+/// steady-state detector fires the transient has died out to round-off and
+/// the detector's own threshold does not show; what remains is the
+/// integrator's error on v, up to rtol·(1 + v) per step, which reaches the
+/// map through F_w = ... + m·(v_ref − v)/tau_v and through v itself:
+/// |Δy| ≤ |∂y/∂P|·(v·(m/tau_v) + |F|)·rtol·(1 + v) (the tolerance below).
+/// That same error is noise on y at every step, and the detector can only
+/// fire where the noise is small against its floor of z_max
+/// (`DEFAULT_Z_FLOOR`, 1e-9 in SI units; at F_w = 0 the value itself is 0,
+/// so the floor is all there is): rtol is the largest power of ten that
+/// keeps that noise at the fastest grid speed within the detector's
+/// tolerance ε (1e-3) of the floor. (At rtol = 1e-8 the noise on F_w is
+/// 6e-4 N, on d soc/dt 1.2e-10 at 4 m/s, and no zero-force point of f_EM
+/// settled within the cap; at 1e-10, 2 % of the floor at 12 m/s, the 12 m/s
+/// one did not.)
+#[test]
+fn map_generation_through_a_model_exchange_fmu_gives_the_analytic_maps() {
+    use capsimo::model::{ModelFactory, Powertrain};
+    use capsimo::simplify::chain::speed_reference;
+    use capsimo::simplify::steady::DEFAULT_Z_FLOOR;
+    use capsimo::simplify::{generate, Job, Silent};
+    use capsimo::study::SimplifySettings;
+    let Some(cc) = cfmu::cc() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let path = cfmu::me_fmu(&cc, dir.path(), MeModel::Dyno, true, "", "");
+    let fmu = Fmu::open(&path).unwrap();
+    assert_eq!(fmu.interface(), Interface::ModelExchange);
+    let spec = fmu.default_spec().unwrap();
+    // The dyno's parameters (me_models.c; tau_v set below).
+    let (c0, c1, eta, energy, mass, tau_v) = (2e-4, 7.8e-8, 0.9, 1.8e7, 1200.0, 0.02);
+    let v_max = 12.0;
+    let dsoc_dp = 1.0 / (eta * energy);
+    let noise_per_rtol = dsoc_dp * v_max * (mass / tau_v) * (1.0 + v_max);
+    let epsilon = SimplifySettings::default().steady.tolerance;
+    let rtol = 10f64.powf((epsilon * DEFAULT_Z_FLOOR / noise_per_rtol).log10().floor());
+    assert!((1e-13..=1e-9).contains(&rtol), "rtol {rtol:e}");
+    let opts = capsimo_fmi::InstanceOptions {
+        starts: vec![("tau_v".into(), tau_v)],
+        solver: SolverOptions {
+            kind: SolverKind::Dopri5,
+            rtol: Some(rtol),
+            step_s: None,
+        },
+        ..Default::default()
+    };
+    let factory = capsimo_fmi::FmuFactory::new(fmu, opts, spec).unwrap();
+    let s = SimplifySettings {
+        speed_max_mps: v_max,
+        speed_step_mps: 4.0,
+        force_max_n: 1000.0,
+        force_step_n: 500.0,
+        soc_levels: vec![0.5, 0.6],
+        gears: vec![1],
+        threads: 2,
+        max_refinements: 0,
+        ..SimplifySettings::default()
+    };
+    let job = Job {
+        factory: &factory as &dyn ModelFactory,
+        powertrain: Powertrain::Parallel,
+        cycle: None,
+        settings: &s,
+        soc_window: (0.4, 0.7),
+        cache_dir: None,
+        compare_fixed_stop: false,
+    };
+    let out = generate(&job, &Silent).unwrap();
+
+    for kind in ["f_ice", "f_em"] {
+        let map = &out.maps.get(kind).unwrap().map;
+        let grid = map.grid();
+        let mut worst = 0.0f64;
+        let mut defined = 0;
+        let mut values = Vec::new();
+        for p in 0..grid.len() {
+            let y = map.get_at(p, 0).unwrap();
+            let mut at = vec![0.0; grid.ndim()];
+            grid.coords(p, &mut at);
+            // axes: gear, speed, force (, soc)
+            let (v, f) = (speed_reference(at[1], s.speed_step_mps), at[2]);
+            let power = f * v;
+            let analytic = if kind == "f_ice" {
+                c0 + c1 * power.max(0.0)
+            } else {
+                let pb = if power > 0.0 { power / eta } else { power * eta };
+                -pb / energy
+            };
+            assert!(!y.is_nan(), "{kind}: point {at:?} is outside, the dyno has no limits");
+            values.push((y, analytic, at));
+            defined += 1;
+        }
+        let mut worst_share = 0.0f64;
+        for (y, analytic, at) in values {
+            let (v, f) = (speed_reference(at[1], s.speed_step_mps), at[2]);
+            // |∂y/∂P| (the larger branch), P = F·v
+            let dy_dp = if kind == "f_ice" { c1 } else { dsoc_dp };
+            // The integrator keeps each step's error on v within atol + rtol·|v| = rtol·(1 + v).
+            let dv = rtol * (1.0 + v);
+            let tol = dy_dp * v * (mass / tau_v) * dv + dy_dp * f.abs() * dv + 1e-15 * analytic.abs();
+            let d = (y - analytic).abs();
+            assert!(d <= tol, "{kind} at {at:?}: map {y:e}, analytic {analytic:e} ({d:e} > {tol:e})");
+            // relative, absolute where the value is 0 (f_EM at F_w = 0)
+            worst = worst.max(if analytic == 0.0 { d } else { d / analytic.abs() });
+            worst_share = worst_share.max(d / tol);
+        }
+        println!(
+            "{kind}: {defined} points, worst relative difference to the analytic map {worst:e} \
+             ({:.0} % of the propagated solver tolerance at worst)",
+            100.0 * worst_share
+        );
     }
 }
