@@ -24,19 +24,6 @@ fn run(factory: &dyn ModelFactory, s: &SimplifySettings) -> SimplifyOutcome {
 
 #[test]
 fn maps_through_the_fmu_equal_the_builtin_maps() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("parallel.fmu");
-    export_fmu(&ExportOptions {
-        source: "builtin:parallel".into(),
-        vehicle: None,
-        library: locate_library().unwrap(),
-        out: path.clone(),
-        version: capsimo_fmi::FmiVersion::V2,
-    })
-    .unwrap();
-    let fmu = Fmu::open(&path).unwrap();
-    let spec = fmu.default_spec().unwrap();
-    let via_fmu = FmuFactory::new(fmu, InstanceOptions::default(), spec).unwrap();
     let builtin = capsimo_vehicles::VehicleFactory::new("parallel", None).unwrap();
     let s = SimplifySettings {
         speed_max_mps: 20.0,
@@ -49,24 +36,41 @@ fn maps_through_the_fmu_equal_the_builtin_maps() {
         max_refinements: 0,
         ..SimplifySettings::default()
     };
-    let a = run(&via_fmu, &s);
     let b = run(&builtin, &s);
-    for kind in ["f_ice", "f_em"] {
-        let (ma, mb) = (&a.maps.get(kind).unwrap().map, &b.maps.get(kind).unwrap().map);
-        assert_eq!(ma.grid().len(), mb.grid().len());
-        let mut defined = 0;
-        for p in 0..ma.grid().len() {
-            for o in 0..ma.n_outputs() {
-                let (x, y) = (ma.get_at(p, o).unwrap(), mb.get_at(p, o).unwrap());
-                assert_eq!(
-                    x.to_bits(),
-                    y.to_bits(),
-                    "{kind} point {p} output {o}: FMU {x}, built-in {y}"
-                );
-                defined += usize::from(!x.is_nan());
+    // FMI 2.0 and FMI 3.0 co-simulation exports alike.
+    for version in [capsimo_fmi::FmiVersion::V2, capsimo_fmi::FmiVersion::V3] {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("parallel.fmu");
+        export_fmu(&ExportOptions {
+            source: "builtin:parallel".into(),
+            vehicle: None,
+            library: locate_library().unwrap(),
+            out: path.clone(),
+            version,
+        })
+        .unwrap();
+        let fmu = Fmu::open(&path).unwrap();
+        assert_eq!(fmu.description().version, version);
+        let spec = fmu.default_spec().unwrap();
+        let via_fmu = FmuFactory::new(fmu, InstanceOptions::default(), spec).unwrap();
+        let a = run(&via_fmu, &s);
+        for kind in ["f_ice", "f_em"] {
+            let (ma, mb) = (&a.maps.get(kind).unwrap().map, &b.maps.get(kind).unwrap().map);
+            assert_eq!(ma.grid().len(), mb.grid().len());
+            let mut defined = 0;
+            for p in 0..ma.grid().len() {
+                for o in 0..ma.n_outputs() {
+                    let (x, y) = (ma.get_at(p, o).unwrap(), mb.get_at(p, o).unwrap());
+                    assert_eq!(
+                        x.to_bits(),
+                        y.to_bits(),
+                        "{version:?} {kind} point {p} output {o}: FMU {x}, built-in {y}"
+                    );
+                    defined += usize::from(!x.is_nan());
+                }
             }
+            assert!(defined > 0, "{kind} has defined points");
         }
-        assert!(defined > 0, "{kind} has defined points");
     }
 }
 
