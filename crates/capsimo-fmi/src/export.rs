@@ -416,7 +416,10 @@ pub fn export_fmu(opts: &ExportOptions) -> Result<ExportSummary> {
 
 /// Find the capsimo-fmu shared library next to the running executable, in
 /// its `deps/` folder (where `cargo test` puts it), or one folder up (for
-/// test binaries that themselves live in `target/*/deps`).
+/// test binaries that themselves live in `target/*/deps`); of several, the
+/// most recently written. (`cargo build` leaves one beside the executable
+/// that a later `cargo test` does not update, so the first one found could
+/// be a stale build whose model differs from the executable's.)
 pub fn locate_library() -> Option<PathBuf> {
     let exe = std::env::current_exe().ok()?;
     let dir = exe.parent()?;
@@ -425,7 +428,22 @@ pub fn locate_library() -> Option<PathBuf> {
     if let Some(up) = dir.parent() {
         candidates.push(up.join(name));
     }
-    candidates.into_iter().find(|p| p.is_file())
+    let mut best: Option<(PathBuf, std::time::SystemTime)> = None;
+    for p in candidates {
+        let Ok(meta) = std::fs::metadata(&p) else { continue };
+        if !meta.is_file() {
+            continue;
+        }
+        let written = meta.modified().unwrap_or(std::time::UNIX_EPOCH);
+        let newer = match &best {
+            None => true,
+            Some((_, t)) => written > *t,
+        };
+        if newer {
+            best = Some((p, written));
+        }
+    }
+    best.map(|(p, _)| p)
 }
 
 /// Where [`locate_library`] looks first, for error messages.
