@@ -1,8 +1,9 @@
 //! FMUs end to end through the CLI: the built-in parallel HEV exported with
 //! `capsimo fmu export`, then `capsimo simplify` and `capsimo run` on a study
 //! whose vehicle is that FMU give bit for bit the maps, validation traces and
-//! fuel figures of the same study with the built-in model; isolated in
-//! worker processes too; and a worker killed mid-generation (what a crashing
+//! fuel figures of the same study with the built-in model, in worker
+//! processes (the default) and in process, FMI 2.0 and FMI 3.0 exports
+//! alike; and a worker killed mid-generation (what a crashing
 //! FMU looks like from outside) fails the call with a clear error, keeps every
 //! finished chain, and a rerun resumes from the journal to the same maps.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
@@ -33,6 +34,26 @@ fn export_parallel(dir: &Path) -> PathBuf {
         "export failed (build the FMU library first: cargo build -p capsimo-fmu): {}",
         stderr(&o)
     );
+    out
+}
+
+/// Export builtin:parallel as an FMI 3.0 co-simulation FMU into `dir`.
+fn export_parallel_fmi3(dir: &Path) -> PathBuf {
+    let out = dir.join("parallel3.fmu");
+    let o = capsimo(&[
+        "fmu",
+        "export",
+        "builtin:parallel",
+        "--fmi-version",
+        "3",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "FMI 3.0 export failed: {}", stderr(&o));
+    let info = capsimo(&["fmu", "info", out.to_str().unwrap()]);
+    assert!(info.status.success(), "fmu info: {}", stderr(&info));
+    let text = String::from_utf8_lossy(&info.stdout);
+    assert!(text.contains("FMI version  3.0"), "fmu info names FMI 3.0: {text}");
     out
 }
 
@@ -102,20 +123,31 @@ fn simplify(study: &Path, out: &Path, extra: &[&str]) -> Output {
     capsimo(&a)
 }
 
-/// The map and validation files a simplify run writes, by name.
-/// (f_EM is validated with soc held at the lowest, middle and highest soc of the window.)
-const MAP_FILES: [&str; 7] = [
-    "f_ice.csv",
-    "f_em.csv",
-    "f_aux.csv",
-    "validation_f_ice.csv",
-    "validation_f_em-soc0.40.csv",
-    "validation_f_em-soc0.50.csv",
-    "validation_f_em-soc0.60.csv",
-];
+/// The map and validation files a simplify run wrote into `dir`, by name:
+/// the three maps and every `validation_*.csv` (f_EM is validated with soc
+/// held at the lowest, middle and highest soc of the window within the grid's
+/// levels, so their names depend on the grid).
+fn map_files(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".csv") && (n.starts_with("validation_") || n.starts_with("f_")))
+        .collect();
+    names.sort();
+    names
+}
 
 fn assert_same_files(a: &Path, b: &Path, what: &str) {
-    for f in MAP_FILES {
+    let names = map_files(a);
+    assert_eq!(names, map_files(b), "{what}: the two runs wrote different map files");
+    for f in ["f_ice.csv", "f_em.csv", "f_aux.csv"] {
+        assert!(names.iter().any(|n| n == f), "{what}: {f} missing in {}", a.display());
+    }
+    assert!(
+        names.iter().filter(|n| n.starts_with("validation_f_em")).count() >= 2,
+        "{what}: f_EM validated at fewer than two soc levels: {names:?}"
+    );
+    for f in &names {
         let (x, y) = (
             std::fs::read_to_string(a.join(f)).unwrap(),
             std::fs::read_to_string(b.join(f)).unwrap(),
@@ -261,8 +293,10 @@ threads = 2";
     }
 }
 
+/// FMUs run in worker processes by default (the test above); loaded into
+/// capsimo itself with `--in-process-fmu`, they give the same maps.
 #[test]
-fn isolated_workers_give_the_same_maps() {
+fn in_process_fmus_give_the_same_maps() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     export_parallel(dir);
@@ -270,16 +304,77 @@ fn isolated_workers_give_the_same_maps() {
     let grid = SMALL_GRID.replace("gears = [1, 2, 3]", "gears = [2]");
     let s_fmu = write_study_soc(dir, "fmu.toml", "model = \"parallel.fmu\"", &grid, 0.55);
     let s_builtin = write_study_soc(dir, "builtin.toml", "model = \"builtin:parallel\"", &grid, 0.55);
-    let (o_iso, o_builtin) = (dir.join("s-iso"), dir.join("s-builtin"));
-    let r = simplify(&s_fmu, &o_iso, &["--isolate-fmu"]);
+    let (o_iso, o_builtin) = (dir.join("s-in-process"), dir.join("s-builtin"));
+    let r = simplify(&s_fmu, &o_iso, &["--in-process-fmu"]);
     assert!(r.status.success(), "{}", stderr(&r));
     let r = simplify(&s_builtin, &o_builtin, &[]);
     assert!(r.status.success(), "{}", stderr(&r));
     assert_same_files(
         &o_iso.join("parallel"),
         &o_builtin.join("parallel"),
-        "isolated FMU vs built-in",
+        "in-process FMU vs built-in",
     );
+}
+
+/// Issue 17: `capsimo run` through an FMI 3.0 co-simulation export of
+/// builtin:parallel gives the built-in model's maps (every map file `run`
+/// writes), own-controller trace and fuel figures bit for bit, in worker
+/// processes (the default) and in process alike. The full-size figure (the
+/// default study) is in CHANGELOG.md; this is its small-grid check.
+#[test]
+fn run_through_an_fmi3_export_equals_the_builtin_model() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    export_parallel_fmi3(dir);
+    write_cycle(dir);
+    let s_fmu = write_study_soc(dir, "fmu3.toml", "model = \"parallel3.fmu\"", SMALL_GRID, 0.55);
+    let s_builtin = write_study_soc(dir, "builtin.toml", "model = \"builtin:parallel\"", SMALL_GRID, 0.55);
+    let run = |study: &Path, out: &str, extra: &[&str]| {
+        let out = dir.join(out);
+        let mut a = vec![
+            "run",
+            study.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--cache-dir",
+        ];
+        let cache = out.join("cache");
+        let cache = cache.to_str().unwrap().to_string();
+        a.push(&cache);
+        a.extend_from_slice(extra);
+        let r = capsimo(&a);
+        assert!(r.status.success(), "run {}: {}", study.display(), stderr(&r));
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+        (out, v["configurations"][0].clone())
+    };
+    let (o_builtin, b) = run(&s_builtin, "r-builtin", &[]);
+    for (tag, extra) in [("isolated", &[][..]), ("in process", &["--in-process-fmu"][..])] {
+        let (o_fmu, a) = run(&s_fmu, &format!("r-fmu3-{}", tag.replace(' ', "-")), extra);
+        let files: Vec<String> = std::fs::read_dir(o_builtin.join("parallel"))
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".csv"))
+            .collect();
+        assert!(
+            files.iter().any(|f| f == "f_em.csv") && files.iter().any(|f| f == "trace.csv"),
+            "{files:?}"
+        );
+        for f in &files {
+            let (x, y) = (
+                std::fs::read_to_string(o_fmu.join("parallel").join(f)).unwrap(),
+                std::fs::read_to_string(o_builtin.join("parallel").join(f)).unwrap(),
+            );
+            assert!(x.lines().count() > 2, "{f} has rows");
+            // shortest round-trip text: equal text is equal bits
+            assert!(x == y, "FMI 3.0 export ({tag}) vs built-in: {f} differs");
+        }
+        for key in FUEL_KEYS {
+            let (x, y) = (fuel(&a, key), fuel(&b, key));
+            assert_eq!(x.to_bits(), y.to_bits(), "{tag} {key}: FMU {x}, built-in {y}");
+        }
+    }
 }
 
 /// Process ids of the children of `pid` (all its threads' children).
@@ -423,7 +518,7 @@ fn fmu_configuration_errors_name_configuration_and_file() {
     let check = |file: &str, model: &str, wants: &[&str]| {
         let s = write_study(dir, file, model, SMALL_GRID);
         for iso in [false, true] {
-            let extra: &[&str] = if iso { &["--isolate-fmu"] } else { &[] };
+            let extra: &[&str] = if iso { &[] } else { &["--in-process-fmu"] };
             assert_fails(&simplify(&s, &out, extra), wants);
         }
     };

@@ -33,9 +33,12 @@ pub struct Args {
     /// Map cache folder (default: the study's cache_dir, else OUT/cache).
     #[arg(long)]
     pub cache_dir: Option<PathBuf>,
-    /// Run every FMU instance in its own worker process, so that an FMU that crashes fails the
-    /// run with an error (finished chains are kept; run again to resume). Slower.
+    /// Load FMUs into capsimo itself instead of running every FMU instance in its own worker
+    /// process (the default): a little faster, but an FMU that crashes then takes capsimo down.
     #[arg(long)]
+    pub in_process_fmu: bool,
+    /// Worker processes for FMUs: the default (kept for older scripts).
+    #[arg(long, hide = true, conflicts_with = "in_process_fmu")]
     pub isolate_fmu: bool,
 }
 
@@ -101,13 +104,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             prepared.extend(prepare_from_files(&one)?);
             continue;
         }
-        let factory = factory_for_with(
-            &study,
-            c,
-            FmuRunOptions {
-                isolate: args.isolate_fmu,
-            },
-        )?;
+        let factory = factory_for_with(&study, c, FmuRunOptions::from_flags(args.in_process_fmu))?;
         eprintln!(
             "{}: simplifying {} into quasi-static maps ...",
             c.name,

@@ -35,20 +35,40 @@ pub struct Args {
     /// Map cache folder (default: the study's cache_dir, else OUT/cache).
     #[arg(long)]
     pub cache_dir: Option<PathBuf>,
-    /// Run every FMU instance in its own worker process: an FMU that crashes
-    /// fails the run with an error (finished chains are kept; run again to
-    /// resume) instead of taking capsimo down. Slower (one pipe round trip per call).
+    /// Load FMUs into capsimo itself instead of running every FMU instance in
+    /// its own worker process (the default): a little faster, but an FMU
+    /// that crashes then takes capsimo down (finished chains are kept; run
+    /// again to resume).
     #[arg(long)]
+    pub in_process_fmu: bool,
+    /// Worker processes for FMUs: the default (kept for older scripts).
+    #[arg(long, hide = true, conflicts_with = "in_process_fmu")]
     pub isolate_fmu: bool,
 }
 
 /// How FMU models of a study are run.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FmuRunOptions {
     /// Every instance in its own worker process (`capsimo fmu worker`), so
     /// that an FMU that crashes fails the call with an error instead of
-    /// taking capsimo down; finished chains stay in the journal.
+    /// taking capsimo down; finished chains stay in the journal. The
+    /// default: map generation runs its settle loop inside the worker (one
+    /// message per grid point), which costs little over an in-process run
+    /// (benches/simplify_isolation.rs in capsimo-fmu).
     pub isolate: bool,
+}
+
+impl Default for FmuRunOptions {
+    fn default() -> Self {
+        FmuRunOptions { isolate: true }
+    }
+}
+
+impl FmuRunOptions {
+    /// From the command line: isolated unless `--in-process-fmu`.
+    pub fn from_flags(in_process: bool) -> Self {
+        FmuRunOptions { isolate: !in_process }
+    }
 }
 
 /// The factory of a configuration's model: a built-in vehicle (with the
@@ -258,13 +278,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let bar = Bar::new();
     let mut entries = Vec::new();
     for c in configs {
-        let factory = factory_for_with(
-            &study,
-            c,
-            FmuRunOptions {
-                isolate: args.isolate_fmu,
-            },
-        )?;
+        let factory = factory_for_with(&study, c, FmuRunOptions::from_flags(args.in_process_fmu))?;
         let job = Job {
             factory: factory.as_ref(),
             powertrain: c.powertrain,
