@@ -555,7 +555,10 @@ fn map_generation_through_a_model_exchange_fmu_gives_the_analytic_maps() {
             let dv = rtol * (1.0 + v);
             let tol = dy_dp * v * (mass / tau_v) * dv + dy_dp * f.abs() * dv + 1e-15 * analytic.abs();
             let d = (y - analytic).abs();
-            assert!(d <= tol, "{kind} at {at:?}: map {y:e}, analytic {analytic:e} ({d:e} > {tol:e})");
+            assert!(
+                d <= tol,
+                "{kind} at {at:?}: map {y:e}, analytic {analytic:e} ({d:e} > {tol:e})"
+            );
             // relative, absolute where the value is 0 (f_EM at F_w = 0)
             worst = worst.max(if analytic == 0.0 { d } else { d / analytic.abs() });
             worst_share = worst_share.max(d / tol);
