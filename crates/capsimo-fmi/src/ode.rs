@@ -260,6 +260,7 @@ impl Integrator {
     }
 
     /// One RK4 step of size `h` from (t, x); the result in `x1`, its dense output in `r`.
+    #[allow(clippy::needless_range_loop)] // the states index several arrays at once (x, k, atol, r)
     fn rk4_step<S: System>(&mut self, sys: &mut S, t: f64, h: f64, x: &[f64]) -> Result<(f64, f64), S::Error> {
         let n = self.n;
         let [k1, k2, k3, k4, ..] = &mut self.k;
@@ -375,6 +376,7 @@ impl Integrator {
     }
 
     /// Hairer's starting step: h with h·|f| ~ 1 % of the scale, and bounded by the span.
+    #[allow(clippy::needless_range_loop)] // the states index several arrays at once (x, k, atol, r)
     fn initial_step(&self, span: f64, rtol: f64, x: &[f64]) -> f64 {
         let n = self.n as f64;
         let (mut d0, mut d1) = (0.0, 0.0);
@@ -390,6 +392,7 @@ impl Integrator {
     }
 
     /// One trial step: `None` if the FMU discarded a stage, else the error norm (x1, k7 filled).
+    #[allow(clippy::needless_range_loop)] // the states index several arrays at once (x, k, atol, r)
     fn dopri_trial<S: System>(&mut self, sys: &mut S, t: f64, h: f64, x: &[f64]) -> Result<Option<f64>, S::Error> {
         let n = self.n;
         macro_rules! stage {

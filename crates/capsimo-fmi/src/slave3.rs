@@ -512,12 +512,12 @@ pub extern "C" fn fmi3EvaluateDiscreteStates(c: Inst) -> Status {
 #[no_mangle]
 pub extern "C" fn fmi3UpdateDiscreteStates(
     c: Inst,
-    _a: *mut bool,
-    _b: *mut bool,
-    _c: *mut bool,
-    _d: *mut bool,
-    _e: *mut bool,
-    _f: *mut f64,
+    _discrete_states_need_update: *mut bool,
+    _terminate_simulation: *mut bool,
+    _nominals_changed: *mut bool,
+    _values_changed: *mut bool,
+    _next_event_time_defined: *mut bool,
+    _next_event_time: *mut f64,
 ) -> Status {
     unsupported(c, "fmi3UpdateDiscreteStates", "this FMU has no Event Mode")
 }
