@@ -16,6 +16,7 @@ fn export(dir: &std::path::Path, source: &str) -> PathBuf {
         vehicle: None,
         library,
         out: out.clone(),
+        version: capsimo_fmi::FmiVersion::V2,
     })
     .unwrap();
     assert_eq!(summary.model_identifier, "capsimo_first_order");
@@ -26,7 +27,7 @@ fn export(dir: &std::path::Path, source: &str) -> PathBuf {
 fn exported_fmu_matches_the_model_bit_for_bit() {
     let dir = tempfile::tempdir().unwrap();
     let fmu = Fmu::open(export(dir.path(), "test:first-order")).unwrap();
-    assert!(fmu.co_simulation().can_get_and_set_fmu_state);
+    assert!(fmu.capabilities().can_get_and_set_fmu_state);
     let mut a = fmu.instantiate(&InstanceOptions::default()).unwrap();
     let mut b = FirstOrderVehicle::new();
     assert_eq!(a.signals().len(), b.signals().len());
@@ -206,6 +207,7 @@ fn exported_parallel_hev_matches_the_builtin_bit_for_bit() {
         vehicle: None,
         library: locate_library().unwrap(),
         out: out.clone(),
+        version: capsimo_fmi::FmiVersion::V2,
     })
     .unwrap();
     let fmu = Fmu::open(&out).unwrap();
@@ -230,7 +232,7 @@ fn exported_parallel_hev_matches_the_builtin_bit_for_bit() {
         }
     }
     // fmi2GetFMUstate / fmi2SetFMUstate replay the same trajectory exactly.
-    assert!(fmu.co_simulation().can_get_and_set_fmu_state);
+    assert!(fmu.capabilities().can_get_and_set_fmu_state);
     let snap = a.save_state().unwrap();
     let run = |a: &mut capsimo_fmi::FmuInstance| -> Vec<u64> {
         (0..20)
@@ -262,6 +264,7 @@ fn the_fmu_study_and_its_signal_map_fit_the_exported_fmu() {
         vehicle: None,
         library: locate_library().unwrap(),
         out: out.clone(),
+        version: capsimo_fmi::FmiVersion::V2,
     })
     .unwrap();
     let fmu = Fmu::open(&out).unwrap();
@@ -282,6 +285,7 @@ fn vehicle_parameters_travel_in_the_fmu_resources() {
             vehicle: veh,
             library: locate_library().unwrap(),
             out: out.clone(),
+            version: capsimo_fmi::FmiVersion::V2,
         })
         .unwrap();
         (out, s.guid)
@@ -315,6 +319,7 @@ fn vehicle_parameters_travel_in_the_fmu_resources() {
         vehicle: Some(vehicle),
         library: locate_library().unwrap(),
         out: dir.path().join("bad.fmu"),
+        version: capsimo_fmi::FmiVersion::V2,
     })
     .unwrap_err()
     .to_string();
