@@ -4,7 +4,10 @@ over the cycles given on stdin and prints what the capsimo cross-check compares,
 stdin:  {"cycles": [{"name": ..., "time_s": [...], "speed_mps": [...]}, ...]}
 stdout: {"fastsim_version": ..., "vehicle": {...}, "cycles": {name: {...}}}
 
-Energies in J. The drag check divides FASTSim's drag energy by 1/2 rho c_d A sum(v_avg^3 dt)
+Energies in J. FASTSim's energy_brake_joules is minus its transmission's output energy
+(pwr_brake sums to -sum(max(P_tractive, 0) dt)), not the braking: the braking here is the
+tractive power's negative part, -sum(min(P_tractive, 0) dt), and FASTSim's figure is passed on
+as brake_reported_j. The drag check divides FASTSim's drag energy by 1/2 rho c_d A sum(v_avg^3 dt)
 with rho its own air-density parameter and v_avg the step-average achieved speed (the speed
 its drag power uses): a ratio of 1 would mean FASTSim applies the density it reports.
 """
@@ -31,6 +34,11 @@ def run(veh, name, t, v):
     rho = np.array(h["air_density_kilograms_per_cubic_meter"])[1:]
     dt = np.diff(np.array(t))
     v_avg = 0.5 * (va[1:] + va[:-1])
+    p_trac = np.array(h["pwr_tractive_watts"])[1:]
+    fc_h = d["veh"]["pt_type"]["Conv"]["fc"]["history"]
+    p_fuel = np.array(fc_h["pwr_fuel_watts"])[1:]
+    vv = np.array(v)
+    standing = (vv[1:] == 0.0) & (vv[:-1] == 0.0)
     drag_nominal = float(np.sum(0.5 * rho * ch["drag_coef"] * ch["frontal_area_square_meters"] * v_avg**3 * dt))
     return {
         "fuel_j": fc["energy_fuel_joules"],
@@ -38,7 +46,10 @@ def run(veh, name, t, v):
         "distance_m": st["dist_meters"],
         "drag_j": st["energy_drag_joules"],
         "rolling_j": st["energy_rr_joules"],
-        "brake_j": -st["energy_brake_joules"],
+        "brake_j": -float(np.sum(np.minimum(p_trac, 0.0) * dt)),
+        "brake_reported_j": -st["energy_brake_joules"],
+        "tractive_positive_j": float(np.sum(np.maximum(p_trac, 0.0) * dt)),
+        "standing_fuel_j": float(np.sum(p_fuel[standing] * dt[standing])),
         "tractive_j": st["energy_tractive_joules"],
         "aux_j": st["energy_aux_joules"],
         "air_density_param_kg_m3": float(np.max(rho)),

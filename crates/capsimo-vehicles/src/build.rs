@@ -208,7 +208,7 @@ pub struct ComponentInfo {
 }
 
 /// The signals each component provides, in the order `capsimo check-model` lists them.
-const COMPONENT_SIGNALS: [(&str, &[&str]); 12] = [
+const COMPONENT_SIGNALS: [(&str, &[&str]); 13] = [
     (
         "driver",
         &["speed_ref", "slope_ref", "accel_pedal", "brake_pedal", "power_limited"],
@@ -248,6 +248,7 @@ const COMPONENT_SIGNALS: [(&str, &[&str]); 12] = [
     ),
     ("clutch", &["clutch_state", "clutch_slip", "loss_clutch"]),
     ("torque_converter", &["clutch_state", "clutch_slip", "loss_clutch"]),
+    ("ideal_launch", &["clutch_state", "clutch_slip", "loss_clutch"]),
     ("gearbox", &["gear_request", "gear", "loss_gearbox"]),
     ("final_drive", &[]),
     (
@@ -338,6 +339,11 @@ fn description(component: &str, p: &VehicleParams) -> Option<String> {
                 tc.lockup_min_gear,
                 tc.lockup_min_rpm
             )
+        }
+        "ideal_launch" => {
+            p.ideal_launch.as_ref()?;
+            "lossless (FASTSim's assumption): passes the demanded power with the engine at idle, locks at idle speed"
+                .into()
         }
         "gearbox" => format!(
             "{} gears {:?}, losses {}",

@@ -3,8 +3,9 @@
 //!
 //! A vehicle file overrides any subset of the built-in defaults: its tables are merged over
 //! the defaults of the chosen built-in model before deserializing, so unknown fields are
-//! still rejected. The launch device is one of `[clutch]` and `[torque_converter]`: a file
-//! that gives one replaces the built-in's other.
+//! still rejected. The launch device is one of `[clutch]`, `[torque_converter]` and
+//! `[ideal_launch]` (FASTSim's lossless launch): a file that gives one replaces the
+//! built-in's.
 
 use crate::check::Check;
 pub use crate::components::accessories::AccessoriesParams;
@@ -15,6 +16,7 @@ pub use crate::components::driver::DriverParams;
 pub use crate::components::engine::{ClosedThrottle, EngineModel, EngineParams, EngineThermal};
 pub use crate::components::gearbox::{FinalDriveParams, GearboxEfficiency, GearboxParams};
 pub use crate::components::hev::HevControlParams;
+pub use crate::components::ideal_launch::IdealLaunchParams;
 pub use crate::components::machine::MachineParams;
 pub use crate::components::torque_converter::TorqueConverterParams;
 use crate::Error;
@@ -53,7 +55,8 @@ impl SolverParams {
 }
 
 /// All parameters of a built-in vehicle, one table per component. Exactly one of `clutch`
-/// (manual gearbox) and `torque_converter` (automatic) is present; `machine`, `battery` and
+/// (manual gearbox), `torque_converter` (automatic) and `ideal_launch` (FASTSim's lossless
+/// launch, conventional car only) is present; `machine`, `battery` and
 /// `hev` are present exactly for the parallel HEV.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -64,6 +67,8 @@ pub struct VehicleParams {
     pub clutch: Option<ClutchParams>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub torque_converter: Option<TorqueConverterParams>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ideal_launch: Option<IdealLaunchParams>,
     pub gearbox: GearboxParams,
     pub final_drive: FinalDriveParams,
     pub accessories: AccessoriesParams,
@@ -125,6 +130,7 @@ impl VehicleParams {
             },
             clutch: Some(default_clutch()),
             torque_converter: None,
+            ideal_launch: None,
             gearbox: GearboxParams {
                 ratios: vec![3.25, 1.81, 1.21, 0.86, 0.64],
                 efficiency: GearboxEfficiency::Map,
@@ -215,11 +221,11 @@ impl VehicleParams {
         let user: toml::Table = toml::from_str(text).map_err(|e| err(e.to_string()))?;
         let mut merged = toml::Table::try_from(base).map_err(|e| err(e.to_string()))?;
         // one launch device: the file's replaces the built-in's other
-        if user.contains_key("torque_converter") {
-            merged.remove("clutch");
-        }
-        if user.contains_key("clutch") {
-            merged.remove("torque_converter");
+        const LAUNCH: [&str; 3] = ["clutch", "torque_converter", "ideal_launch"];
+        if LAUNCH.iter().any(|k| user.contains_key(*k)) {
+            for k in LAUNCH.iter().filter(|k| !user.contains_key(**k)) {
+                merged.remove(*k);
+            }
         }
         merge(&mut merged, user);
         let p: VehicleParams = toml::Value::Table(merged)
@@ -239,16 +245,22 @@ impl VehicleParams {
         self.accessories.validate(origin)?;
         self.driver.validate(origin)?;
         self.solver.validate(origin)?;
-        match (&self.clutch, &self.torque_converter) {
-            (Some(c), None) => c.validate(origin)?,
-            (None, Some(tc)) => tc.validate(origin, self.gearbox.ratios.len())?,
-            (Some(_), Some(_)) => {
+        match (&self.clutch, &self.torque_converter, &self.ideal_launch) {
+            (Some(c), None, None) => c.validate(origin)?,
+            (None, Some(tc), None) => tc.validate(origin, self.gearbox.ratios.len())?,
+            (None, None, Some(_)) => {}
+            (None, None, None) => {
                 return Err(top.bad(
-                    "torque_converter",
-                    "give one launch device: [clutch] (manual) or [torque_converter] (automatic)",
+                    "clutch",
+                    "needs a launch device: [clutch], [torque_converter] or [ideal_launch]",
                 ))
             }
-            (None, None) => return Err(top.bad("clutch", "needs a launch device: [clutch] or [torque_converter]")),
+            (_, _, il) => {
+                return Err(top.bad(
+                    if il.is_some() { "ideal_launch" } else { "torque_converter" },
+                    "give one launch device: [clutch] (manual), [torque_converter] (automatic) or [ideal_launch] (FASTSim's lossless launch)",
+                ))
+            }
         }
         self.check_rk4_stability(origin)?;
         let hev = [self.machine.is_some(), self.battery.is_some(), self.hev.is_some()];
@@ -259,6 +271,12 @@ impl VehicleParams {
             return Err(top.bad(
                 "torque_converter",
                 "the parallel HEV has a clutch between engine and machine; a torque converter with a machine is not modelled",
+            ));
+        }
+        if self.machine.is_some() && self.ideal_launch.is_some() {
+            return Err(top.bad(
+                "ideal_launch",
+                "the parallel HEV has a clutch between engine and machine; the ideal launch is for the conventional car",
             ));
         }
         if let Some(m) = &self.machine {
@@ -342,6 +360,8 @@ mod tests {
             ("[engine]\npeak_power_kw = 100.0\n", "engine.peak_power_kw"),
             ("[clutch]\nengage_s = 0.0\n", "clutch.engage_s"),
             ("[torque_converter]\n", "torque_converter"),
+            ("[ideal_launch]\n", "ideal_launch"),
+            ("[ideal_launch]\nratio = 2.0\n", "ratio"),
             ("[accessories]\npower_w = -1.0\n", "accessories.power_w"),
             ("[engine]\ninertia_kg_m2 = 0.001\n", "engine.inertia_kg_m2"),
         ];
@@ -367,6 +387,24 @@ mod tests {
         let text = toml::to_string(&p).unwrap();
         let q = VehicleParams::from_toml_over(&text, "v.toml", &VehicleParams::conventional()).unwrap();
         assert_eq!(p, q);
+    }
+
+    #[test]
+    fn an_ideal_launch_replaces_the_clutch() {
+        let conv = VehicleParams::conventional();
+        let p = VehicleParams::from_toml_over("[ideal_launch]\n", "v.toml", &conv).unwrap();
+        assert!(p.clutch.is_none() && p.torque_converter.is_none());
+        assert_eq!(p.ideal_launch, Some(IdealLaunchParams {}));
+        let text = toml::to_string(&p).unwrap();
+        let q = VehicleParams::from_toml_over(&text, "v.toml", &conv).unwrap();
+        assert_eq!(p, q);
+        // a partial [clutch] still merges over the built-in's clutch
+        let c = VehicleParams::from_toml_over("[clutch]\nengage_s = 0.5\n", "v.toml", &conv).unwrap();
+        assert_eq!(c.clutch.map(|c| c.engage_s), Some(0.5));
+        let e = VehicleParams::from_toml_over("[ideal_launch]\n[clutch]\nengage_s = 0.5\n", "v.toml", &conv)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("ideal_launch") && e.contains("one launch device"), "{e}");
     }
 
     #[test]

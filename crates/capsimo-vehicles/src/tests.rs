@@ -823,3 +823,46 @@ fn fuel_cut_off_can_be_switched_off() {
         assert!(balance_rel(m.as_ref()).abs() < 1e-5);
     }
 }
+
+#[test]
+fn the_ideal_launch_pulls_away_at_idle_without_loss_and_locks() {
+    let conv = VehicleParams::conventional();
+    let ideal = VehicleParams::from_toml_over("[ideal_launch]\n", "ideal.toml", &conv).unwrap();
+    let w_idle = ideal.engine.idle_speed_rpm * std::f64::consts::PI / 30.0;
+    let mut losses = Vec::new();
+    for p in [&conv, &ideal] {
+        let mut m = builtin("conventional", Some(p)).unwrap();
+        run_for(m.as_mut(), 3.0);
+        set(m.as_mut(), "speed_ref", 20.0);
+        let mut locked_at = None;
+        for k in 0..400 {
+            m.step(0.1).unwrap();
+            let we = get(m.as_ref(), "engine_speed");
+            let w_in = we - get(m.as_ref(), "clutch_slip");
+            if p.ideal_launch.is_some() && get(m.as_ref(), "clutch_state") == 1.0 {
+                // slipping, the engine is held at idle: it never bogs or stalls
+                assert!((we - w_idle).abs() < 0.1 * w_idle, "engine at {we} rad/s, step {k}");
+                assert!(w_in < 1.05 * w_idle, "slipping with the input at {w_in} rad/s");
+            }
+            if locked_at.is_none() && get(m.as_ref(), "clutch_state") == 2.0 {
+                locked_at = Some(w_in);
+            }
+        }
+        assert!((get(m.as_ref(), "wheel_speed") - 20.0).abs() < 0.2);
+        assert_eq!(get(m.as_ref(), "clutch_state"), 2.0);
+        if p.ideal_launch.is_some() {
+            let w = locked_at.unwrap();
+            assert!(w >= w_idle && w < 1.1 * w_idle, "locked at {w} rad/s");
+        }
+        let ideal_launch = p.ideal_launch.is_some();
+        assert!(
+            balance_rel(m.as_ref()).abs() < 1e-5,
+            "balance {} ({ideal_launch})",
+            balance_rel(m.as_ref())
+        );
+        losses.push(get(m.as_ref(), "loss_clutch"));
+    }
+    // the clutch's launch slip costs kilojoules, the ideal device nothing but the lock's joule
+    assert!(losses[0] > 5e3, "clutch {} J", losses[0]);
+    assert!(losses[1].abs() < 1.0, "ideal launch {} J", losses[1]);
+}

@@ -2,15 +2,14 @@
 //! in `.venv-fastsim` (`tests/fastsim/setup.sh`; `.ci/run` installs it). Without FASTSim the
 //! test fails (`capsimo_testkit::require_tool`).
 //!
-//! * `studies/vehicles/ford_fusion_2012_fastsim.toml` is the Fusion in FASTSim's terms
-//!   (FASTSim's body, 1-D engine curve, constant driveline efficiency 0.875, accessories):
-//!   aerodynamic and rolling energies within 1 % of FASTSim's on UDDS and HWFET, compared at
-//!   FASTSim's effective air density (it applies 0.977 × the density it reports: measured here
-//!   on every cycle), and fuel within 2 %. FASTSim's constant efficiency stands for the whole
-//!   driveline, launch device included, while capsimo also books the launch clutch's slip
-//!   (launches, and the engine's speed change at every upshift) in `loss_clutch`: where fuel
-//!   differs by more than 2 %, the excess must be no more than that loss's fuel at the cycle's
-//!   mean engine efficiency (FASTSim's driveline losses counted twice), and it is reported.
+//! * `studies/vehicles/ford_fusion_2012_fastsim.toml` is the Fusion given FASTSim's
+//!   components: FASTSim's body, 1-D engine curve, constant driveline efficiency 0.875 and
+//!   accessories, and what FASTSim 3.1's conventional vehicle assumes where it has no component:
+//!   no launch device losses (`[ideal_launch]`), no rotating inertia besides the wheels and no
+//!   torque lag (the least capsimo's engine-speed state admits, see the file). On UDDS and HWFET:
+//!   aerodynamic and rolling energies and distance within 1 % of FASTSim's, compared at FASTSim's
+//!   effective air density (it applies 0.977 × the density it reports: measured here on every
+//!   cycle), and fuel within 2 % (the acceptance). US06 and WLTC are printed beside.
 //! * `studies/vehicles/ford_fusion_2012.toml` is the Fusion with capsimo's own engine data and
 //!   a torque converter: its figures are printed beside FASTSim's, with the energy accounts
 //!   that explain the difference.
@@ -185,6 +184,12 @@ fn check_file_is_fastsims(fs: &serde_json::Value, ratio: f64) {
         1e-12,
     );
     same("LHV", p.engine.fuel_lhv_j_kg, f("fuel_specific_energy_j_kg"), 1e-12);
+    // FASTSim's conventional vehicle has no launch device, and no rotating inertia but the
+    // wheels': the file's engine and gearbox input reflect < 1 % of the mass in first gear
+    assert!(p.ideal_launch.is_some() && p.clutch.is_none() && p.torque_converter.is_none());
+    let k1 = p.gearbox.ratios[0] * p.final_drive.ratio / p.body.wheel_radius_m;
+    let j = p.engine.inertia_kg_m2 + p.gearbox.input_inertia_kg_m2;
+    assert!(j * k1 * k1 <= 0.01 * p.body.mass_kg, "rotating inertia {j} kg·m²");
     assert_eq!(f("engine_idle_fuel_w"), 0.0);
     assert_eq!(v["dfco_enabled"].as_bool(), Some(p.engine.fuel_cut_off));
     // the effective density: FASTSim's parameter × the measured ratio
@@ -224,7 +229,7 @@ fn fusion_agrees_with_fastsim_3_1_0() {
         let g = |k: &str| f[k].as_f64().unwrap();
         let fs_l100 = g("fuel_j") / 43.2e6 / 0.749 / (g("distance_m") / 1e5);
         eprintln!(
-            "{cycle:<7} {:>22} {:>10.3} {:>9.2} {:>9.3} {:>9.3} {:>9.3} {:>8.2} {:>9}",
+            "{cycle:<7} {:>22} {:>10.3} {:>9.2} {:>9.3} {:>9.3} {:>9.3} {:>8.2} {:>9}   engine work {:.3} MJ, standing fuel {:.3} MJ, mean η {:.3}, its reported brake energy {:.3} MJ",
             "FASTSim 3.1.0",
             g("fuel_j") / 1e6,
             fs_l100,
@@ -232,12 +237,16 @@ fn fusion_agrees_with_fastsim_3_1_0() {
             g("rolling_j") / 1e6,
             g("brake_j") / 1e6,
             g("max_trace_miss_mps") * 3.6,
-            "(max miss)"
+            "(max miss)",
+            g("engine_out_j") / 1e6,
+            g("standing_fuel_j") / 1e6,
+            g("engine_out_j") / g("fuel_j"),
+            g("brake_reported_j") / 1e6
         );
         for file in ["ford_fusion_2012_fastsim.toml", "ford_fusion_2012.toml"] {
             let o = ours(file, cycle);
             eprintln!(
-                "{cycle:<7} {:>22} {:>10.3} {:>9.2} {:>9.3} {:>9.3} {:>9.3} {:>8.2} {:>9.1e}   fuel {:+.1} %, engine work {:.3} MJ (FASTSim {:.3}), standing fuel {:.3} MJ, mean η {:.3}, {:?}",
+                "{cycle:<7} {:>22} {:>10.3} {:>9.2} {:>9.3} {:>9.3} {:>9.3} {:>8.2} {:>9.1e}   fuel {:+.2} %, engine work {:.3} MJ (FASTSim {:.3}), standing fuel {:.3} MJ, mean η {:.3}, {:?}",
                 if file.contains("fastsim") { "capsimo, FASTSim terms" } else { "capsimo, own data" },
                 o.fuel_j / 1e6,
                 o.l_100km,
@@ -264,19 +273,12 @@ fn fusion_agrees_with_fastsim_3_1_0() {
                 let d_aero = rel(o.aero_j, g("drag_j"));
                 let d_roll = rel(o.rolling_j, g("rolling_j"));
                 let d_dist = rel(o.distance_m, g("distance_m"));
-                // the launch clutch's loss, as fuel at this run's mean engine efficiency
-                let clutch_fuel = o.clutch_j / (o.engine_j / o.fuel_j) / g("fuel_j");
-                let excess = d_fuel.abs() - 0.02;
-                if excess > 0.0 {
-                    eprintln!(
-                        "{cycle}: fuel {:+.2} % is {:.2} % beyond 2 %; the launch clutch's loss is {:.2} % of FASTSim's fuel",
-                        100.0 * d_fuel,
-                        100.0 * excess,
-                        100.0 * clutch_fuel
-                    );
+                // the ideal launch passes power without loss (the lock at idle speed closes a
+                // residual slip of the idle governor: joules)
+                if o.clutch_j.abs() > 1e-6 * o.fuel_j {
+                    failures.push(format!("{cycle}: the ideal launch lost {:.1} J", o.clutch_j));
                 }
-                let fuel_bad = excess > 0.0 && (d_fuel < 0.0 || excess > clutch_fuel);
-                if fuel_bad || d_aero.abs() > 0.01 || d_roll.abs() > 0.01 || d_dist.abs() > 0.01 {
+                if d_fuel.abs() > 0.02 || d_aero.abs() > 0.01 || d_roll.abs() > 0.01 || d_dist.abs() > 0.01 {
                     failures.push(format!(
                         "{cycle}: fuel {:+.2} %, aero {:+.2} %, rolling {:+.2} %, distance {:+.2} % against FASTSim",
                         100.0 * d_fuel,

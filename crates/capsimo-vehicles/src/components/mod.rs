@@ -8,6 +8,7 @@
 //! | engine | [`engine::EngineParams`] | [`engine::EngineState`]; speed, lagged torque |
 //! | clutch | [`clutch::ClutchParams`] | [`clutch::CouplingState`] |
 //! | torque converter with lock-up | [`torque_converter::TorqueConverterParams`] | [`clutch::CouplingState`] |
+//! | ideal (lossless) launch, FASTSim's assumption | [`ideal_launch::IdealLaunchParams`] | [`clutch::CouplingState`] |
 //! | gearbox (any number of gears) | [`gearbox::GearboxParams`] | [`gearbox::GearboxState`] |
 //! | final drive | [`gearbox::FinalDriveParams`] | — |
 //! | machine | [`machine::MachineParams`] | — |
@@ -24,5 +25,6 @@ pub mod driver;
 pub mod engine;
 pub mod gearbox;
 pub mod hev;
+pub mod ideal_launch;
 pub mod machine;
 pub mod torque_converter;

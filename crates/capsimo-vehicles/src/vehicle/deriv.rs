@@ -11,6 +11,7 @@ use crate::components::clutch::{ClutchParams, CouplingMode, SLIP_FULL};
 use crate::components::driver::{Demand, DriverState};
 use crate::components::engine::{EngineLimits, EngineMode, RPM};
 use crate::components::gearbox::{GearK, Gearbox, LossAt};
+use crate::components::ideal_launch;
 use crate::components::torque_converter::TorqueConverter;
 use crate::tables::{fclamp, fmax, fmin};
 
@@ -99,6 +100,7 @@ impl Vehicle {
         let mut split = match &self.launch {
             Launch::Clutch(c) => self.split_clutch(c, x, d, inp, gk, &pre, &el_lim),
             Launch::Converter(tc) => self.split_converter(tc, &pre),
+            Launch::Ideal => self.split_ideal(&pre),
         };
         let elec = self.electric(x, inp, &pre, &el_lim, split.tm, &mut dx.acc);
         let fuel = if pre.running && !d.engine.fuel_cut {
@@ -154,8 +156,8 @@ impl Vehicle {
         dx.dy.soc = elec.soc_dot + inp.soc_dist;
         let t_cl_loss = match self.launch {
             Launch::Clutch(_) => split.t_cl * slip,
-            // pump power in minus turbine power out
-            Launch::Converter(_) => split.t_engine * pre.we - split.t_cl * pre.w_in,
+            // pump power in minus turbine power out (zero up to rounding for the ideal device)
+            Launch::Converter(_) | Launch::Ideal => split.t_engine * pre.we - split.t_cl * pre.w_in,
         };
         Self::accumulate(&mut dx.acc, &pre, &wh, inp, fuel, self.engine.lhv_j_kg, t_cl_loss);
         Out {
@@ -387,6 +389,31 @@ impl Vehicle {
             tm: 0.0,
             t_cl: ct.turbine_nm,
             t_engine: ct.pump_nm,
+            sync_ff: false,
+        }
+    }
+
+    /// The split through the ideal launch device: locked, the engine gives the demand; else
+    /// the device passes the demanded input torque on power balance, at most what the engine
+    /// gives now beyond its accessories and its idle governor, which holds it at idle.
+    #[inline(always)]
+    fn split_ideal(&self, pre: &Pre) -> Split {
+        if pre.locked {
+            return Split {
+                te_cmd: pre.t_in_req + pre.t_aux,
+                tm: 0.0,
+                t_cl: 0.0,
+                t_engine: 0.0,
+                sync_ff: false,
+            };
+        }
+        let governor = K_GOV * (self.engine.w_idle - pre.we);
+        let t = ideal_launch::torques(pre.t_in_req, pre.te - pre.t_aux - governor, pre.we, pre.w_in);
+        Split {
+            te_cmd: t.pump_wanted_nm + pre.t_aux + governor,
+            tm: 0.0,
+            t_cl: t.turbine_nm,
+            t_engine: t.pump_nm,
             sync_ff: false,
         }
     }

@@ -30,6 +30,7 @@ impl Vehicle {
         match &self.launch {
             Launch::Clutch(c) => self.clutch_events(c.engage_s, &mut xs, &mut d),
             Launch::Converter(tc) => self.lockup_events(tc, &mut xs, &mut d),
+            Launch::Ideal => self.ideal_events(&mut xs, &mut d),
         }
         self.fuel_cut_events(&xs, &mut d);
         self.st.x = xs;
@@ -162,7 +163,7 @@ impl Vehicle {
         let k_new = self.gearbox.k(target);
         let v_new = (m_out * x.dy.v_mps + j_s * k_new * w_old) / (m_out + j_s * k_new * k_new);
         x.dy.v_mps = v_new;
-        if matches!(self.launch, Launch::Converter(_)) && w_old > 0.0 {
+        if matches!(self.launch, Launch::Converter(_) | Launch::Ideal) && w_old > 0.0 {
             // A power shift: the oncoming clutch takes the engine to the new ratio within the
             // shift (its inertia phase, here at once) at the converter's speed ratio, so the
             // engine's kinetic energy goes to the shift clutch, not through the converter as
@@ -269,6 +270,33 @@ impl Vehicle {
                 } else {
                     d.coupling.mode = CouplingMode::Slip;
                     d.coupling.last_slip = slip;
+                }
+            }
+        }
+    }
+
+    /// The ideal launch device: locks once the gearbox input reaches idle speed (the engine,
+    /// held at idle, is then in step with it: the lock dissipates nothing but the governor's
+    /// residual slip), unlocks below 0.9 × idle or with the engine off.
+    fn ideal_events(&self, x: &mut X, d: &mut Disc) {
+        let w_idle = self.engine.w_idle;
+        let k = self.gearbox.k(d.gearbox.gear);
+        let w_in = x.dy.v_mps * k;
+        let running = d.engine.mode == EngineMode::Run;
+        match d.coupling.mode {
+            CouplingMode::Locked => {
+                if !running || w_in < 0.9 * w_idle {
+                    d.coupling.mode = CouplingMode::Slip;
+                    d.coupling.last_slip = 0.0;
+                    d.engine.fuel_cut = false;
+                }
+            }
+            _ => {
+                if running && w_in >= w_idle {
+                    self.lock(x, d, k);
+                } else {
+                    d.coupling.mode = CouplingMode::Slip;
+                    d.coupling.last_slip = x.dy.engine_rad_s - w_in;
                 }
             }
         }

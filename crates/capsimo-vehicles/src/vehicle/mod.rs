@@ -1,6 +1,6 @@
 //! The built-in dynamic vehicle, composed of the components in `crate::components`:
 //! longitudinal dynamics with reflected rotating inertias, driver, engine, launch device
-//! (clutch, or torque converter with lock-up), gearbox and final drive, friction brakes and,
+//! (clutch, torque converter with lock-up, or FASTSim's ideal launch), gearbox and final drive, friction brakes and,
 //! for the parallel HEV, a machine on the gearbox input, a battery and the model's own
 //! power-split controller; integrated by fixed-step RK4 or adaptive Dormand–Prince 5(4),
 //! with discrete events between internal steps.
@@ -148,6 +148,8 @@ enum Launch {
     Clutch(crate::components::clutch::ClutchParams),
     /// A torque converter with lock-up clutch (automatic gearbox).
     Converter(TorqueConverter),
+    /// FASTSim's lossless launch (`crate::components::ideal_launch`).
+    Ideal,
 }
 
 /// The parsed component data a vehicle is built from (see `crate::build`).
@@ -200,6 +202,7 @@ impl Vehicle {
                 engine.inv_je = 1.0 / engine.inertia_kg_m2;
                 (Launch::Converter(tc), tcp.turbine_inertia_kg_m2)
             }
+            None if p.ideal_launch.is_some() => (Launch::Ideal, 0.0),
             None => (
                 Launch::Clutch(p.clutch.clone().unwrap_or_else(crate::params::default_clutch)),
                 0.0,
@@ -278,7 +281,8 @@ impl Vehicle {
     fn do_reset(&mut self) {
         let soc0 = self.params.battery.as_ref().map_or(0.0, |b| b.soc_initial);
         let hev = self.el.is_some();
-        let converter = matches!(self.launch, Launch::Converter(_));
+        // a converter (or the ideal device) always couples: it starts slipping
+        let converter = matches!(self.launch, Launch::Converter(_) | Launch::Ideal);
         let st = &mut self.st;
         st.t = 0.0;
         st.x = X::default();
