@@ -226,11 +226,23 @@ fn resource_dir(uri: &str) -> Option<PathBuf> {
 fn build_model(resource_uri: &str, guid: &str) -> Result<Box<dyn DynamicModel>, String> {
     let dir =
         resource_dir(resource_uri).ok_or_else(|| format!("fmuResourceLocation '{resource_uri}' is not a file: URI"))?;
-    build_model_in(&dir, guid)
+    build_model_in(&dir, guid, crate::FmiVersion::V2)
 }
 
 /// Make the model from the resources folder `dir` (FMI 3.0 passes it as a path).
-pub(crate) fn build_model_in(dir: &std::path::Path, guid: &str) -> Result<Box<dyn DynamicModel>, String> {
+///
+/// The GUID (instantiation token) is checked twice: against the one the
+/// exporter wrote into `resources/` (description and resources belong
+/// together), and against the GUID this binary computes for the model it has
+/// just built (description and *binary* belong together). The second check
+/// catches an FMU packaged with a shared library from another build of
+/// capsimo, whose signals differ from those the description lists: it would
+/// otherwise run with shifted value references and report nonsense.
+pub(crate) fn build_model_in(
+    dir: &std::path::Path,
+    guid: &str,
+    version: crate::FmiVersion,
+) -> Result<Box<dyn DynamicModel>, String> {
     let path = dir.join(MODEL_FILE);
     let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     let res: ModelResource = toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -252,7 +264,18 @@ pub(crate) fn build_model_in(dir: &std::path::Path, guid: &str) -> Result<Box<dy
         .as_ref()
         .map(|f| dir.join(f).display().to_string())
         .unwrap_or_else(|| path.display().to_string());
-    crate::models::resolve(&res.model, vehicle.as_deref(), &origin).map_err(|e| e.to_string())
+    let model = crate::models::resolve(&res.model, vehicle.as_deref(), &origin).map_err(|e| e.to_string())?;
+    let own = crate::export::guid_for(&res.model, model.as_ref(), vehicle.as_deref(), version);
+    if own != guid {
+        return Err(format!(
+            "this FMU's binary builds {} as {own}, but its modelDescription.xml describes {guid}: the FMU was \
+             packaged with a shared library from another build of capsimo (capsimo {}); export it again with \
+             the libcapsimo_fmu.so of the capsimo that writes the description",
+            res.model,
+            env!("CARGO_PKG_VERSION")
+        ));
+    }
+    Ok(model)
 }
 
 pub(crate) fn text(p: Fmi2String) -> String {
@@ -746,6 +769,32 @@ pub extern "C" fn fmi2GetStringStatus(c: Fmi2Component, _k: i32, _v: *mut Fmi2St
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A description/resources pair whose GUID is not the one this binary
+    /// computes for the model (an FMU packaged with a stale library) is
+    /// refused at instantiation; the matching GUID is accepted.
+    #[test]
+    fn a_binary_from_another_build_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let write = |guid: &str| {
+            let res = crate::export::ModelResource {
+                model: "test:first-order".into(),
+                guid: guid.into(),
+                vehicle: None,
+            };
+            std::fs::write(dir.path().join(MODEL_FILE), toml::to_string(&res).unwrap()).unwrap();
+        };
+        let stale = "{00000000-1111-2222-3333-444444444444}";
+        write(stale);
+        let e = build_model_in(dir.path(), stale, crate::FmiVersion::V2).err().unwrap();
+        assert!(e.contains("another build of capsimo") && e.contains(stale), "{e}");
+        let model = crate::models::resolve("test:first-order", None, "test").unwrap();
+        for version in [crate::FmiVersion::V2, crate::FmiVersion::V3] {
+            let own = crate::export::guid_for("test:first-order", model.as_ref(), None, version);
+            write(&own);
+            assert!(build_model_in(dir.path(), &own, version).is_ok(), "{version:?}");
+        }
+    }
 
     #[test]
     fn resource_uris_decode_to_the_directory() {

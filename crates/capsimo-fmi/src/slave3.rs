@@ -76,7 +76,7 @@ pub unsafe extern "C" fn fmi3InstantiateCoSimulation(
     }
     let dir = text(resource_path);
     let token = text(token);
-    let result = catch_unwind(|| build_model_in(std::path::Path::new(&dir), &token));
+    let result = catch_unwind(|| build_model_in(std::path::Path::new(&dir), &token, crate::FmiVersion::V3));
     match result {
         Ok(Ok(model)) => {
             let slave = Slave {
