@@ -69,8 +69,7 @@ pub(crate) fn write_replacing(path: &Path, fill: impl FnOnce(&mut std::fs::File)
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
     };
-    let mut tmp = tempfile::Builder::new()
-        .prefix(".capsimo-tmp-")
+    let mut tmp = capsimo::io::temp_builder()
         .tempfile_in(dir)
         .map_err(|e| FmiError::io(path, e))?;
     fill(tmp.as_file_mut())?;

@@ -40,10 +40,7 @@ pub fn write_atomic_with(path: &Path, fill: impl FnOnce(&mut dyn Write) -> std::
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
     };
-    let tmp = tempfile::Builder::new()
-        .prefix(".capsimo-tmp-")
-        .tempfile_in(dir)
-        .map_err(|e| Error::io(path, e))?;
+    let tmp = temp_builder().tempfile_in(dir).map_err(|e| Error::io(path, e))?;
     {
         let mut w = std::io::BufWriter::new(tmp.as_file());
         fill(&mut w).map_err(|e| Error::io(path, e))?;
@@ -52,6 +49,21 @@ pub fn write_atomic_with(path: &Path, fill: impl FnOnce(&mut dyn Write) -> std::
     tmp.as_file().sync_all().map_err(|e| Error::io(path, e))?;
     tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
     Ok(())
+}
+
+/// The builder of the temporary files [`write_atomic`] renames into place.
+/// A temporary file is made owner-only (0600) by default; a result file must
+/// get the mode any new file of the user gets (0666 less the umask, as
+/// `File::create` does), so that colleagues can read a shared output folder.
+pub fn temp_builder() -> tempfile::Builder<'static, 'static> {
+    let mut b = tempfile::Builder::new();
+    b.prefix(".capsimo-tmp-");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        b.permissions(std::fs::Permissions::from_mode(0o666));
+    }
+    b
 }
 
 /// Reads a text file after checking its size against [`MAX_INPUT_BYTES`]; the
@@ -272,6 +284,21 @@ fn list_files(base: &Path, rel: &Path, out: &mut Vec<PathBuf>) -> std::io::Resul
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A result file gets the mode `File::create` gives a new file (0666 less
+    /// the umask), not the temporary file's owner-only 0600.
+    #[cfg(unix)]
+    #[test]
+    fn atomic_files_get_the_mode_of_a_new_file() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let plain = dir.path().join("plain.txt");
+        std::fs::write(&plain, "x").unwrap();
+        let atomic = dir.path().join("atomic.txt");
+        write_atomic(&atomic, b"x").unwrap();
+        let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode(&atomic), mode(&plain), "{:o} vs {:o}", mode(&atomic), mode(&plain));
+    }
 
     #[test]
     fn atomic_write_replaces_and_leaves_no_temporary() {
