@@ -462,3 +462,49 @@ fn a_slice_of_the_real_problem_converges_as_the_soc_grid_is_refined() {
     assert!(err[3] <= err[1] + 1e-12 && err[4] <= err[2] + 1e-12, "{err:?}");
     assert!(err[4] / fine < 1e-3, "{err:?}");
 }
+
+/// A gear the maps do not have is refused naming `optimize.gears`; an exact final soc the
+/// landing cannot reach is said in the optimum's notes (restricted to one gear and neutral, the
+/// plan may end a fraction of a soc step away), never passed over in silence.
+#[test]
+fn a_gear_the_maps_lack_is_refused_and_a_missed_exact_soc_is_noted() {
+    use capsimo::optimize::multistate::evaluate_multi_state;
+    use capsimo::study::{DpState, OptimizeSettings};
+    let r = real();
+    let ice = IceMap::new(&r.ice).expect("f_ICE");
+    let em = EmMap::with_drain(&r.em, r.aux.as_ref()).expect("f_EM");
+    let map_gears = [1, 2, 3, 4, 5];
+    let o = OptimizeSettings {
+        states: vec![DpState::Soc, DpState::Engine, DpState::Gear],
+        gears: Some(vec![0, 1, 9]),
+        soc_points: 51,
+        control_points: 21,
+        ..OptimizeSettings::default()
+    };
+    let e = evaluate_multi_state(&r.stages, &ice, &em, &o, &map_gears)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("optimize.gears") && e.contains('9'), "{e}");
+    let mut solved = 0;
+    for gears in [vec![0, 3], vec![0, 1, 2, 3, 4, 5]] {
+        let o = OptimizeSettings {
+            gears: Some(gears.clone()),
+            ..o.clone()
+        };
+        let Ok(Some(m)) = evaluate_multi_state(&r.stages, &ice, &em, &o, &map_gears) else {
+            continue; // one gear may not drive the whole trace: an error is a clear answer too
+        };
+        solved += 1;
+        eprintln!("gears {gears:?}: soc_f {:.6}, notes {:?}", m.run.soc_final(), m.notes);
+        let reached = (m.run.soc_final() - o.soc_final).abs() <= 1e-9;
+        assert_eq!(
+            reached,
+            m.notes.is_empty(),
+            "gears {gears:?}: soc_f {} vs {}, notes {:?}",
+            m.run.soc_final(),
+            o.soc_final,
+            m.notes
+        );
+    }
+    assert!(solved > 0, "no gear set solved: the note was never checked");
+}

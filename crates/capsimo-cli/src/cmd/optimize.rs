@@ -164,14 +164,20 @@ pub fn evaluate_all(
                         .with_context(ctx)?;
                 if let Some(m) = &h.multi_state {
                     eprintln!(
-                        "{}: multi-state DP ({} modes): {:.1} g fuel, soc_f {:.4}, {} engine starts, {} gear shifts",
+                        "{}: multi-state DP ({} modes): {:.1} g fuel ({:.3} l/100 km; one-state optimum {:.3}), \
+                         soc_f {:.4}, {} engine starts, {} gear shifts",
                         p.name,
                         m.modes,
                         1e3 * m.run.fuel_kg,
+                        m.run.l_per_100km(),
+                        h.optimum.run.l_per_100km(),
                         m.run.soc_final(),
                         m.starts,
                         m.shifts
                     );
+                    for n in &m.notes {
+                        eprintln!("{}: note: multi-state DP: {n}", p.name);
+                    }
                 }
                 let replayed = match replay {
                     Some(f) => {

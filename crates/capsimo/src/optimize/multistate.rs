@@ -606,6 +606,10 @@ pub struct ModalOptimum {
     pub memory_cost_to_go: u64,
     pub memory_policy: u64,
     pub memory_working: u64,
+    /// What the reader must know about this optimum (e.g. an exact final soc the landing could
+    /// not reach); empty when there is nothing to say.
+    #[serde(default)]
+    pub notes: Vec<String>,
 }
 
 /// The memory a multi-state solve of `stages` stages needs, before building anything.
@@ -668,6 +672,21 @@ pub fn optimize_modal(
     }
     let run = simulate_modal(&p, dp.soc_initial, &modes, &f_em_n)?;
     let forward_s = t2.elapsed().as_secs_f64();
+    let mut notes = Vec::new();
+    if let FinalSoc::Exact { soc_f } = dp.final_soc {
+        // The DP solves for soc_f ± one grid step; the landing moves the run onto soc_f when
+        // some stage's EM force can. Say so when none could (e.g. a restricted gear set).
+        let miss = run.soc_final() - soc_f;
+        if miss.is_nan() || miss.abs() > 1e-9 {
+            notes.push(format!(
+                "the exact final soc {soc_f} was not reached: the plan ends at soc {:.4} ({:+.4}, within the DP's \
+                 window of one soc step {:.4}); no stage's EM force could land it exactly",
+                run.soc_final(),
+                miss,
+                grid.step()
+            ));
+        }
+    }
     let (mut starts, mut stops, mut shifts) = (0, 0, 0);
     let mut switching_kg = 0.0;
     for k in 0..n {
@@ -709,6 +728,7 @@ pub fn optimize_modal(
         memory_cost_to_go: mem.cost_to_go,
         memory_policy: mem.policy,
         memory_working: modal_memory(n, setup).map_or(0, |m| m.working),
+        notes,
     })
 }
 
@@ -722,7 +742,18 @@ pub fn evaluate_multi_state(
     map_gears: &[u32],
 ) -> Result<Option<ModalOptimum>> {
     match ModalSetup::from_settings(o, map_gears) {
-        Some(setup) => optimize_modal(stages, fuel, em, &setup).map(Some),
+        Some(setup) => {
+            if let GearChoice::Optimize(g) = &setup.gears {
+                if let Some(bad) = g.iter().find(|&&x| x != 0 && !map_gears.contains(&x)) {
+                    return Err(Error::config(
+                        "study",
+                        "optimize.gears",
+                        format!("gear {bad} is not one of f_ICE's gears {map_gears:?} (0 is neutral)"),
+                    ));
+                }
+            }
+            optimize_modal(stages, fuel, em, &setup).map(Some)
+        }
         None => Ok(None),
     }
 }
