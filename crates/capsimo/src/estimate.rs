@@ -57,6 +57,10 @@ pub const VALIDATION_SOCS_EM: f64 = 3.0;
 /// average about 5); an idle machine is several times faster, so the DP's wall
 /// time is a generous figure.
 pub const DP_EVALUATIONS_PER_S_PER_THREAD: f64 = 1.2e7;
+/// Gears assumed for the multi-state DP's estimate on maps from elsewhere when neither
+/// `optimize.gears` nor `simplify.gears` lists them: ten, more than any production car's
+/// gearbox, so the estimate is an upper bound (the maps are not read for the estimate).
+pub const FILES_GEARS_BOUND: usize = 10;
 /// DP solves of one hybrid configuration in `capsimo run`, at most: the optimum,
 /// the charge correction's two further final socs (three when the target lies
 /// at the window's edge or the final state is a penalty), the other final-state
@@ -551,8 +555,73 @@ impl StudyEstimate {
                 wall_s: dp_wall,
                 simulated_s_max: 0.0,
                 wall_s_max: dp_wall,
-                drivers,
+                drivers: drivers.clone(),
             });
+            // The multi-state DP (`optimize.states` with `engine`): one solve over engine on/off
+            // (× neutral and the gears when `gear` is a state), sized by capsimo-dp's own
+            // `mode_memory` (cost-to-go, policy and the backward pass's working memory). The gear
+            // set is `optimize.gears`, else neutral and `simplify.gears` (f_ICE's gears when the
+            // model makes the maps, as many as the model has when that list is empty; for maps
+            // from elsewhere without either, [`FILES_GEARS_BOUND`] gears as an upper bound).
+            let map_gears: Vec<u32> = if !s.simplify.gears.is_empty() {
+                s.simplify.gears.clone()
+            } else {
+                let n = match &c.source {
+                    Source::Model { gears, .. } => *gears,
+                    Source::Files { .. } => FILES_GEARS_BOUND,
+                };
+                (1..=n.min(255) as u32).collect()
+            };
+            if let Some(setup) = crate::optimize::multistate::ModalSetup::from_settings(opt, &map_gears) {
+                let mut setup = setup;
+                setup.dp.soc_points = nx as usize;
+                setup.dp.control_points = nu as usize;
+                let modes = match &setup.gears {
+                    crate::optimize::multistate::GearChoice::FromTrace => 2.0,
+                    crate::optimize::multistate::GearChoice::Optimize(g) => 2.0 * g.len() as f64,
+                };
+                // Stage counts beyond what a u64 byte count holds are refused by the DP line above.
+                let mem = crate::optimize::multistate::modal_memory(stages.min(1e12) as usize, &setup).ok();
+                let (ctg, pol, work) = match mem {
+                    Some(m) => (m.cost_to_go as f64, m.policy as f64, m.working as f64),
+                    // Too large to count in bytes: the same sizes in f64, so the check refuses it.
+                    None => (
+                        (stages + 1.0) * modes * nx * 4.0,
+                        stages * modes * nx * 3.0,
+                        modes * nx * nu_stage * 16.0,
+                    ),
+                };
+                let evaluations = modes * stages * nx * nu_stage;
+                let wall = evaluations / (DP_EVALUATIONS_PER_S_PER_THREAD * plan.threads.max(1) as f64);
+                let mut drivers = drivers;
+                drivers.push(Driver {
+                    field: "optimize.states".into(),
+                    ratio: modes,
+                });
+                lines.push(Line {
+                    configuration: c.name.clone(),
+                    what: "multi-state DP".into(),
+                    detail: format!(
+                        "{} stages × {} modes × {} soc points × {} controls: cost-to-go {}, policy {}, working {}",
+                        count(stages),
+                        count(modes),
+                        count(nx),
+                        count(nu),
+                        bytes(ctg),
+                        bytes(pol),
+                        bytes(work)
+                    ),
+                    kept_bytes: stages * DP_BYTES_PER_STAGE,
+                    working_bytes: ctg + pol + work,
+                    kept_bytes_first: stages * DP_BYTES_PER_STAGE,
+                    working_bytes_first: ctg + pol + work,
+                    simulated_s: 0.0,
+                    wall_s: wall,
+                    simulated_s_max: 0.0,
+                    wall_s_max: wall,
+                    drivers,
+                });
+            }
         }
         StudyEstimate {
             lines,
@@ -783,6 +852,39 @@ mod tests {
         e.check("s.toml").unwrap();
         let text = e.to_string();
         assert!(text.contains("peak memory") && text.contains("DP"), "{text}");
+    }
+
+    /// The multi-state DP has its own line, sized by capsimo-dp's `mode_memory`, and its memory
+    /// counts against the limit (a 12-mode solve is not the one-state tables).
+    #[test]
+    fn the_multi_state_dp_is_estimated_and_checked() {
+        use crate::study::DpState;
+        let mut s = with_limit(Study::default_study().unwrap(), 8.0);
+        let e = StudyEstimate::new(&plan_for(&s, false));
+        assert!(e.lines.iter().all(|l| l.what != "multi-state DP"), "soc only: no line");
+        s.optimize.states = vec![DpState::Soc, DpState::Engine, DpState::Gear];
+        let e = StudyEstimate::new(&plan_for(&s, false));
+        let line = e
+            .lines
+            .iter()
+            .find(|l| l.what == "multi-state DP")
+            .expect("a multi-state line");
+        let setup = crate::optimize::multistate::ModalSetup::from_settings(&s.optimize, &[1, 2, 3, 4, 5]).unwrap();
+        let m = crate::optimize::multistate::modal_memory(1180, &setup).unwrap();
+        assert_eq!(
+            line.working_bytes,
+            (m.cost_to_go + m.policy + m.working) as f64,
+            "{}",
+            line.detail
+        );
+        // neutral + the 5 gears, engine on/off: 12 modes
+        assert!(line.detail.contains("12 modes"), "{}", line.detail);
+        let small = with_limit(s.clone(), line.working_bytes / 2.0 / 1e9);
+        let err = StudyEstimate::new(&plan_for(&small, false))
+            .check("s.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("memory_gb"), "{err}");
     }
 
     #[test]
