@@ -19,7 +19,7 @@ struct Cli {
 enum Command {
     /// List the built-in drive cycles, or check given cycle CSV files (name, duration, distance, speeds).
     Cycles(cmd::cycles::Args),
-    /// Inspect, simulate and export FMI 2.0 co-simulation FMUs.
+    /// Inspect, simulate and export FMUs (FMI 2.0 and 3.0; co-simulation and Model Exchange).
     Fmu(cmd::fmu::Args),
     /// Turn each configuration's dynamic model into validated quasi-static maps (f_ICE, f_EM).
     Simplify(cmd::simplify::Args),

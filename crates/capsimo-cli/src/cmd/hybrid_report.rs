@@ -37,7 +37,16 @@ pub fn figure(
                 .push("charge-depleting by design: fuel and electricity are reported apart, not corrected".to_string());
         } else {
             match c.corrected_kg(fuel_kg, sf) {
-                Some(kg) => corrected = Some(l_per_100km(kg, distance_m)),
+                Some(kg) => {
+                    corrected = Some(l_per_100km(kg, distance_m));
+                    if let Some((lo, hi)) = c.regression_span().filter(|&(lo, hi)| sf < lo - 1e-9 || sf > hi + 1e-9) {
+                        notes.push(format!(
+                            "charge correction extrapolated: soc_f {sf:.4} lies outside the final socs the regression \
+                             solved [{lo:.4}, {hi:.4}]; the slope is measured only there, so the corrected figure \
+                             is less certain the further soc_f is from them"
+                        ));
+                    }
+                }
                 None => notes.push(match &c.method {
                     ChargeMethod::None { reason } => format!("not charge-corrected: {reason}"),
                     _ => "not charge-corrected".to_string(),

@@ -37,8 +37,8 @@ pub struct Args {
     #[arg(long)]
     pub cache_dir: Option<PathBuf>,
     /// Load FMUs into capsimo itself instead of running every FMU instance in
-    /// its own worker process (the default): a little faster, but an FMU
-    /// that crashes then takes capsimo down (finished chains are kept; run
+    /// its own worker process (the default): no faster since the settle loop
+    /// runs in the worker (0.95-1× measured), and an FMU that crashes then takes capsimo down (finished chains are kept; run
     /// again to resume).
     #[arg(long)]
     pub in_process_fmu: bool,

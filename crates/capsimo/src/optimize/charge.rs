@@ -86,6 +86,19 @@ impl ChargeCorrection {
         c.is_finite().then_some(c)
     }
 
+    /// The span of final socs the regression solved, when the correction is a regression: a
+    /// run ending outside it is corrected by extrapolating the slope beyond where it was measured.
+    pub fn regression_span(&self) -> Option<(f64, f64)> {
+        match &self.method {
+            ChargeMethod::Regression(r) => {
+                let lo = r.soc_final.iter().copied().fold(f64::INFINITY, f64::min);
+                let hi = r.soc_final.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                (lo <= hi).then_some((lo, hi))
+            }
+            _ => None,
+        }
+    }
+
     /// Net battery energy a run put in (> 0) or took out (< 0) [kWh], when the pack energy is known.
     pub fn net_battery_kwh(&self, soc_final: f64) -> Option<f64> {
         self.battery_energy_kwh.map(|e| e * (soc_final - self.soc_reference))
@@ -357,6 +370,9 @@ mod tests {
             o.run.fuel_kg
         );
         assert!((c.net_battery_kwh(0.45).unwrap() + 0.05 * 0.555).abs() < 1e-12);
+        // the span the slope was measured over: the three final socs around the target
+        let (lo, hi) = c.regression_span().unwrap();
+        assert!(lo < 0.5 && 0.5 < hi && (hi - lo - 0.04).abs() < 1e-12, "{lo} {hi}");
         // a charge-depleting study is not corrected
         let cd = charge_correction(&st, &fuel, &em, &setup(0.45), &o, None);
         assert!(cd.kg_per_soc.is_none() && matches!(cd.method, ChargeMethod::None { .. }));
