@@ -23,19 +23,7 @@ use capsimo_fmi::{Fmu, FmuFactory, InstanceOptions, VarType, Variability};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn fmpy_python() -> Option<PathBuf> {
-    let py = repo_root().join(".venv/bin/python");
-    let ok = Command::new(&py)
-        .args(["-c", "import fmpy"])
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    ok.then_some(py)
-}
+use capsimo_testkit::{fmpy_python, repo_root};
 
 fn tools() -> Option<(PathBuf, PathBuf)> {
     let py = capsimo_testkit::require_tool(

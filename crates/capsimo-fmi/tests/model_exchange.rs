@@ -27,19 +27,7 @@ use std::process::Command;
 const RTOL: f64 = 1e-9;
 const COMPARE: f64 = 1e-6;
 
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn fmpy_python() -> Option<PathBuf> {
-    let py = repo_root().join(".venv/bin/python");
-    let ok = Command::new(&py)
-        .args(["-c", "import fmpy"])
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    ok.then_some(py)
-}
+use capsimo_testkit::{fmpy_python, repo_root};
 
 fn tools() -> Option<(PathBuf, PathBuf)> {
     let py = capsimo_testkit::require_tool(

@@ -13,22 +13,10 @@ use capsimo::model::DynamicModel;
 use capsimo_fmi::export::{export_fmu, locate_library, ExportOptions};
 use capsimo_fmi::simulate::{simulate, Experiment, InputTable, Inputs, Interpolation, RunEnd, Trajectory, ValueKind};
 use capsimo_fmi::{FmiVersion, Fmu, InstanceOptions};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn fmpy_python() -> Option<PathBuf> {
-    let py = repo_root().join(".venv/bin/python");
-    let ok = Command::new(&py)
-        .args(["-c", "import fmpy"])
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    ok.then_some(py)
-}
+use capsimo_testkit::{fmpy_python, repo_root};
 
 /// Worst relative difference over every output and row; also checks shapes.
 fn compare(ours: &Trajectory, theirs: &InputTable) -> f64 {

@@ -66,6 +66,23 @@ pub fn c_compiler() -> Option<std::path::PathBuf> {
     ok.then(|| std::path::PathBuf::from(cc))
 }
 
+/// The repository root (every crate of the workspace sits two folders below it).
+pub fn repo_root() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// The Python of the repository's `.venv` when FMPy imports in it (`bash tests/fmpy/setup.sh`
+/// makes it; `.ci/run` does), for [`require_tool`]`("fmpy", …)`.
+pub fn fmpy_python() -> Option<std::path::PathBuf> {
+    let py = repo_root().join(".venv/bin/python");
+    let ok = std::process::Command::new(&py)
+        .args(["-c", "import fmpy"])
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    ok.then_some(py)
+}
+
 /// How to install what [`c_compiler`] looks for.
 pub const C_COMPILER_HELP: &str = "Install a C compiler (`apt-get install gcc`, or set CC); .ci/run's machine has one.";
 
