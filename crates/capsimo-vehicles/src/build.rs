@@ -262,6 +262,8 @@ const COMPONENT_SIGNALS: [(&str, &[&str]); 13] = [
             "soc_initial",
             "soc",
             "soc_dot",
+            "soc_min",
+            "soc_max",
             "battery_voltage",
             "battery_current",
             "battery_power",

@@ -866,3 +866,31 @@ fn the_ideal_launch_pulls_away_at_idle_without_loss_and_locks() {
     assert!(losses[0] > 5e3, "clutch {} J", losses[0]);
     assert!(losses[1].abs() < 1.0, "ideal launch {} J", losses[1]);
 }
+
+// ---- check-model's component table (review finding: the pack's soc window had no component) ----
+
+/// Every role a built-in binds is listed under the component that provides it, so that
+/// `capsimo check-model` shows where each role of the paper lives (the battery's soc_min and
+/// soc_max were bound but listed under no component).
+#[test]
+fn every_bound_role_is_listed_under_a_component() {
+    for name in ["conventional", "parallel"] {
+        let p = VehicleParams::defaults_for(name).unwrap();
+        let m = build(name, Some(&p)).unwrap();
+        let listed: Vec<String> = components_of(&p, &m)
+            .into_iter()
+            .flat_map(|c| {
+                c.signals
+                    .into_iter()
+                    .filter_map(|(_, r)| r.map(|r| r.key().to_string()))
+            })
+            .collect();
+        for role in crate::vehicle::roles(p.machine.is_some()) {
+            assert!(
+                listed.iter().any(|k| k == role.key()),
+                "{name}: role {} is bound but listed under no component",
+                role.key()
+            );
+        }
+    }
+}

@@ -665,7 +665,9 @@ fn split_toml_error(e: &toml::de::Error, text: &str) -> (String, String) {
         Some(span) => {
             let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
             let key = text.get(span.clone()).unwrap_or("").trim();
-            if key.is_empty() || key.contains('\n') {
+            if let Some(path) = field_path_at(text, span.start) {
+                format!("{path} (line {line})")
+            } else if key.is_empty() || key.contains('\n') {
                 format!("line {line}")
             } else {
                 format!("{} (line {line})", crate::error::quote(key))
@@ -676,9 +678,93 @@ fn split_toml_error(e: &toml::de::Error, text: &str) -> (String, String) {
     (field, msg)
 }
 
+/// The dotted path of the key or value at byte `pos` of `text` (`optimize.states`,
+/// `configurations[1].model`), so that an error at a value names its field rather than
+/// quoting the value; `None` when `pos` lies in no key or value (or the text does not parse).
+fn field_path_at(text: &str, pos: usize) -> Option<String> {
+    let doc = toml_edit::ImDocument::parse(text).ok()?;
+    path_in_table(doc.as_table(), "", pos)
+}
+
+fn join(path: &str, key: &str) -> String {
+    if path.is_empty() {
+        key.to_string()
+    } else {
+        format!("{path}.{key}")
+    }
+}
+
+fn contains(span: Option<std::ops::Range<usize>>, pos: usize) -> bool {
+    span.is_some_and(|s| s.contains(&pos))
+}
+
+fn path_in_table(table: &toml_edit::Table, path: &str, pos: usize) -> Option<String> {
+    for (name, item) in table.iter() {
+        let here = join(path, name);
+        if table.key(name).is_some_and(|k| contains(k.span(), pos)) {
+            return Some(here);
+        }
+        let found = match item {
+            toml_edit::Item::Value(v) => path_in_value(v, &here, pos),
+            toml_edit::Item::Table(t) => path_in_table(t, &here, pos),
+            toml_edit::Item::ArrayOfTables(a) => a
+                .iter()
+                .enumerate()
+                .find_map(|(i, t)| path_in_table(t, &format!("{here}[{i}]"), pos)),
+            toml_edit::Item::None => None,
+        };
+        if found.is_some() {
+            return found;
+        }
+    }
+    None
+}
+
+fn path_in_value(v: &toml_edit::Value, path: &str, pos: usize) -> Option<String> {
+    if !contains(v.span(), pos) {
+        return None;
+    }
+    match v {
+        toml_edit::Value::InlineTable(t) => {
+            for (name, inner) in t.iter() {
+                let here = join(path, name);
+                if t.key(name).is_some_and(|k| contains(k.span(), pos)) {
+                    return Some(here);
+                }
+                if let Some(found) = path_in_value(inner, &here, pos) {
+                    return Some(found);
+                }
+            }
+            Some(path.to_string())
+        }
+        // an element of an array is named by its array: `optimize.states`
+        _ => Some(path.to_string()),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Review finding: an unknown `optimize.states` value named the value (`"motor"`), not the field.
+    #[test]
+    fn a_bad_value_names_its_field_path() {
+        let e = with("[optimize]\nstates = [\"soc\", \"motor\"]\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("optimize.states"), "{e}");
+        assert!(e.contains("motor"), "the message still says what was wrong: {e}");
+        let e = with("[optimize]\nsoc_points = \"many\"\n").unwrap_err().to_string();
+        assert!(e.contains("optimize.soc_points"), "{e}");
+        // inside an array of tables, the entry is numbered
+        let text = "[study]\nname = \"t\"\ncycle = \"nedc\"\n[[configurations]]\nname = \"a\"\n\
+                    powertrain = \"parallel\"\nmodel = \"builtin:parallel\"\n[[configurations]]\nname = \"b\"\n\
+                    powertrain = \"hovercraft\"\nmodel = \"builtin:parallel\"\n";
+        let e = Study::from_toml(text, "t.toml", Path::new("."))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("configurations[1].powertrain"), "{e}");
+    }
 
     #[test]
     fn default_study_parses() {
