@@ -258,6 +258,42 @@ pub fn validation_of(config: &str, v: &capsimo::simplify::Validation) -> Figure 
     f
 }
 
+/// Engine starts against fuel over a sweep of eq. 26's start cost c1 (issue 12 item 7): one
+/// point per c1, the charge-corrected figure where the study has a correction (the plans end at
+/// different socs, so their raw fuel is not comparable), the raw figure otherwise.
+pub fn switching_sweep(config: &str, points: &[capsimo::optimize::switching::SwitchingSweepPoint]) -> Figure {
+    let corrected = points.iter().all(|p| p.corrected_l_per_100km.is_some());
+    let y_label = if corrected {
+        "fuel, charge-corrected [l/100 km]"
+    } else {
+        "fuel [l/100 km]"
+    };
+    let mut f = Figure::new(
+        &format!("switching_sweep_{config}"),
+        &format!("{config}: engine starts against fuel"),
+        "engine starts over the cycle [-]",
+        y_label,
+    );
+    let x: Vec<f64> = points.iter().map(|p| p.starts as f64).collect();
+    let y: Vec<f64> = points
+        .iter()
+        .map(|p| p.corrected_l_per_100km.filter(|_| corrected).unwrap_or(p.l_per_100km))
+        .collect();
+    f.series.push(Series::new("c1 sweep", x, y, Style::Line));
+    let c1: Vec<String> = points.iter().map(|p| format!("{:.2} g", 1e3 * p.c1_kg)).collect();
+    f.caption = format!(
+        "The multi-state optimum (paper eq. 26) for start costs c1 = {} (one point each, from the \
+         right: free switching starts most); {}.",
+        c1.join(", "),
+        if corrected {
+            "fuel corrected to the study's reference soc"
+        } else {
+            "raw fuel: the study has no charge correction"
+        }
+    );
+    f
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -291,5 +327,35 @@ mod tests {
         assert!((total - 100.0).abs() < 1e-9);
         assert!(b.groups[0].1[15] > 99.0, "η = 0.31 falls in bin 15");
         assert_eq!(gears_used(&stages, &[&run]), vec![1]);
+    }
+
+    #[test]
+    fn the_switching_sweep_plots_corrected_fuel_only_when_every_point_has_it() {
+        use capsimo::optimize::switching::{EngineOnTimes, SwitchingSweepPoint};
+        let p = |c1: f64, starts: usize, raw: f64, corr: Option<f64>| SwitchingSweepPoint {
+            c1_kg: c1,
+            fuel_kg: 0.3,
+            l_per_100km: raw,
+            soc_final: 0.5,
+            corrected_l_per_100km: corr,
+            criterion_kg: 0.3,
+            starts,
+            stops: starts,
+            shifts: 0,
+            engine_on: EngineOnTimes {
+                intervals: starts,
+                min_s: Some(3.0),
+                mean_s: Some(10.0),
+                total_s: 10.0 * starts as f64,
+            },
+            notes: vec![],
+        };
+        let f = switching_sweep("hev", &[p(0.0, 30, 4.0, Some(4.1)), p(1e-3, 5, 4.3, Some(4.2))]);
+        assert_eq!(f.series[0].x, vec![30.0, 5.0]);
+        assert_eq!(f.series[0].y, vec![4.1, 4.2]);
+        assert!(f.y_label.contains("corrected") && f.caption.contains("1.00 g"), "{f:?}");
+        let g = switching_sweep("hev", &[p(0.0, 30, 4.0, Some(4.1)), p(1e-3, 5, 4.3, None)]);
+        assert_eq!(g.series[0].y, vec![4.0, 4.3]);
+        assert!(!g.y_label.contains("corrected"));
     }
 }

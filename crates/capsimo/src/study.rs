@@ -256,6 +256,9 @@ pub struct OptimizeSettings {
     pub gears: Option<Vec<u32>>,
     /// Storage of the multi-state DP's cost-to-go (`f32`, the default, or `f64`).
     pub cost_storage: CostStorageSetting,
+    /// A sweep of eq. 26's c1 [kg of fuel per start and per stop]: the multi-state optimum for
+    /// each value (engine starts against fuel, `switching_sweep.csv`); none by default.
+    pub c1_sweep_kg: Option<Vec<f64>>,
 }
 
 impl OptimizeSettings {
@@ -302,6 +305,7 @@ impl Default for OptimizeSettings {
             c2_kg: 0.0,
             gears: None,
             cost_storage: CostStorageSetting::F32,
+            c1_sweep_kg: None,
         }
     }
 }
@@ -613,6 +617,11 @@ impl Study {
                 }
             }
         }
+        if let Some(v) = &o.c1_sweep_kg {
+            if let Some(m) = crate::optimize::switching::sweep_values_problem(v) {
+                return Err(self.err("optimize.c1_sweep_kg", m));
+            }
+        }
         if o.c1_kg.is_some() && (o.engine_start_kg.is_some() || o.engine_stop_kg.is_some()) {
             return Err(self.err(
                 "optimize.c1_kg",
@@ -880,6 +889,8 @@ mod tests {
                 "optimize.states",
             ),
             ("[optimize]\nc1_kg = 1e-4\n", "optimize.states"),
+            ("[optimize]\nc1_sweep_kg = []\n", "optimize.c1_sweep_kg"),
+            ("[optimize]\nc1_sweep_kg = [0.0, -1e-4]\n", "optimize.c1_sweep_kg"),
             (
                 "[optimize]\nstates = [\"soc\", \"engine\"]\nc2_kg = 1e-4\n",
                 "optimize.states",

@@ -8,6 +8,7 @@ pub mod charge;
 pub mod checks;
 pub mod multistate;
 mod replay;
+pub mod switching;
 pub mod variants;
 
 pub use replay::{replay_split, trace_from_run, SplitPlan, REPLAY_SOC_GAIN_N};
