@@ -431,3 +431,48 @@ control_points = 31
     assert!(o2.status.success(), "{}", stderr(&o2));
     assert!(stderr(&o2).contains("from the journal"), "{}", stderr(&o2));
 }
+
+/// With a final-soc window the optimum may end far from its initial soc: the
+/// headline must be the charge-corrected improvement, not the raw fuel's (on
+/// 6f16712 a window run ending at soc 0.432 headlined 100 %, the fuel saved by
+/// emptying the battery).
+#[test]
+fn a_window_final_state_headlines_the_charge_corrected_improvement() {
+    let tmp = tempfile::tempdir().unwrap();
+    let study = variant(
+        tmp.path(),
+        "final_state = \"window\"\nsoc_final_min = 0.42\nsoc_final_max = 0.58\n",
+        None,
+        None,
+    );
+    let out = tmp.path().join("out");
+    let o = capsimo(&["optimize", study.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let p = &r["configurations"][1];
+    let soc_f = p["soc_final"].as_f64().unwrap();
+    assert!(soc_f < 0.49, "the window optimum spends charge: soc_f {soc_f}");
+    let raw = p["improvement_percent"].as_f64().unwrap();
+    let corrected = p["improvement_charge_corrected_percent"].as_f64().unwrap();
+    assert!(raw > corrected + 0.5, "raw {raw} %, corrected {corrected} %");
+    let headline = r["improvement_percent"].as_f64().unwrap();
+    assert_eq!(headline, corrected, "headline {headline} %, raw {raw} %");
+    let notes = r["notes"].as_array().unwrap();
+    assert!(
+        notes
+            .iter()
+            .any(|n| n.as_str().unwrap().starts_with("Headline improvement:")),
+        "{notes:?}"
+    );
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(
+        html.contains(&format!("saves {corrected:.1} % fuel")),
+        "report.html headline"
+    );
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains(&format!("headline: parallel saves {corrected:.1} % charge-corrected")),
+        "{stdout}"
+    );
+}

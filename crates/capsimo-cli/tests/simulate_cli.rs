@@ -273,3 +273,48 @@ fn check_model_reports_requirements() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stdout).contains("vRef"));
 }
+
+/// `simulate --out DIR` into a folder holding a `run`'s or `optimize`'s outputs
+/// would replace them (the output folder removes what the previous run wrote
+/// and this one did not): refused naming the folder and `--force`, which
+/// replaces them as asked. On 6f16712 results.json was silently deleted.
+#[test]
+fn simulate_into_a_study_folder_is_refused_without_force() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let study = repo("studies/maps-from-elsewhere/study.toml");
+    let o = capsimo(&["optimize", &study, "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.join("results.json").is_file());
+    let cycle = repo("studies/vehicles/step_50_70.csv");
+    let sim = |force: bool| {
+        let mut a = vec![
+            "simulate",
+            "--model",
+            "builtin:conventional",
+            "--cycle",
+            &cycle,
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        if force {
+            a.push("--force");
+        }
+        capsimo(&a)
+    };
+    let o = sim(false);
+    assert!(!o.status.success(), "refused");
+    let e = stderr(&o);
+    assert!(
+        e.contains("results.json") && e.contains("--force") && e.contains(out.to_str().unwrap()),
+        "{e}"
+    );
+    assert!(out.join("results.json").is_file(), "the study's outputs are untouched");
+    assert!(!out.join("summary.json").exists());
+    // A simulate folder may be simulated into again, and --force replaces a study's outputs.
+    let o = sim(true);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.join("summary.json").is_file() && !out.join("results.json").exists());
+    let o = sim(false);
+    assert!(o.status.success(), "{}", stderr(&o));
+}

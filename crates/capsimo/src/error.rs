@@ -75,9 +75,87 @@ pub enum Error {
         constraint: String,
         message: String,
     },
+    /// A number of the results that must be finite is not (the field is named).
+    #[error("result field '{field}' is not finite ({value})")]
+    NonFiniteResult { field: String, value: f64 },
+    /// A value could not be serialised into an output (`what` names it).
+    #[error("cannot serialise {what}: {message}")]
+    Serialize { what: String, message: String },
+    /// A long job was stopped by its caller (an observer's `should_stop`, Ctrl-C)
+    /// before it finished; what it finished is kept and the same call resumes it.
+    /// `resume` says what is kept and where.
+    #[error("{what} interrupted with {finished} of {total} {unit} finished; {resume}")]
+    Interrupted {
+        /// The job that was stopped (e.g. "f_em map generation").
+        what: String,
+        /// Units of work finished (chains of map generation, configurations of a study).
+        finished: usize,
+        /// Units of work in all.
+        total: usize,
+        /// What a unit is ("chains", "configurations").
+        unit: String,
+        /// Where the finished work is kept (the journal's folder), when it is.
+        kept_in: Option<PathBuf>,
+        /// What the user does to resume.
+        resume: String,
+    },
+    /// A step of a study failed: `context` says which (e.g. "configuration 'parallel'"),
+    /// `inner` is the failure itself (see [`Error::root`] to match it). Shown as
+    /// `context: inner` (so `inner` is not also a `source()`, which would show it twice).
+    #[error("{context}: {inner}")]
+    Context { context: String, inner: Box<Error> },
+    /// Another run holds the output folder.
+    #[error("{}: another capsimo run is writing into this folder (it holds {lock}); wait for it to finish or give another --out", folder.display())]
+    Busy { folder: PathBuf, lock: String },
+    /// A speed unit that is not known.
+    #[error("unknown speed unit '{unit}' (expected {expected})")]
+    UnknownUnit { unit: String, expected: String },
+    /// A recorded trace lacks a signal the job needs.
+    #[error("trace {trace} records no {what}")]
+    TraceLacks { trace: String, what: String },
+    /// Inputs of a call disagree in length (a caller's bug; the message gives the lengths).
+    #[error("{0}")]
+    LengthMismatch(String),
+    /// A check of the optimum (DP against brute force on a slice) could not be made.
+    #[error("{0}")]
+    CheckNotMade(String),
+    /// An output is beyond what its format holds.
+    #[error("{0}")]
+    TooLarge(String),
+    /// The dynamic programming failed for a reason not tied to one stage or constraint.
+    #[error("dynamic programming failed: {0}")]
+    Dp(String),
+    /// A failure inside capsimo itself (a worker thread lost, a lock poisoned): a bug to report.
+    #[error("{0}")]
+    Internal(String),
+    /// A configuration has a model where the job needs maps and a trace.
+    #[error("{origin}: configuration '{configuration}' has a model, not maps and a trace; use `capsimo run` for it")]
+    ModelNeeded { origin: String, configuration: String },
+    /// A configuration brings its own maps where the job needs a model.
+    #[error("configuration '{configuration}' brings its own maps; there is no model to simplify")]
+    NoModel { configuration: String },
+    /// A model reference (`builtin:NAME`, an `.fmu` path) could not be resolved into a model.
+    #[error("model '{reference}': {message}")]
+    Resolve { reference: String, message: String },
+    /// No configuration of the study fits the job (`name`: the one asked for).
+    #[error("{origin}: {}", no_configuration(.name))]
+    NoConfiguration { origin: String, name: Option<String> },
+    /// A configuration the results need was not evaluated.
+    #[error("{what} ('{configuration}') was not evaluated")]
+    NotEvaluated { configuration: String, what: String },
+    /// Something this version does not do (`what` names it, `message` says what instead).
+    #[error("{what} {message}")]
+    Unsupported { what: String, message: String },
     /// Anything else, with a message that says what and where.
     #[error("{0}")]
     Other(String),
+}
+
+fn no_configuration(name: &Option<String>) -> String {
+    match name {
+        Some(n) => format!("no configuration named '{n}' with a model"),
+        None => "no configuration has a model to simplify".to_string(),
+    }
 }
 
 impl Error {
@@ -88,6 +166,28 @@ impl Error {
             field: field.into(),
             message: message.into(),
         }
+    }
+
+    /// This error inside the step `context` (shown before it, as `context: error`).
+    pub fn context(self, context: impl Into<String>) -> Self {
+        Error::Context {
+            context: context.into(),
+            inner: Box::new(self),
+        }
+    }
+
+    /// The failure itself, under every [`Error::Context`] around it: what a caller matches.
+    pub fn root(&self) -> &Error {
+        let mut e = self;
+        while let Error::Context { inner, .. } = e {
+            e = inner;
+        }
+        e
+    }
+
+    /// Whether the failure is an interrupted job that the same call resumes.
+    pub fn is_interrupted(&self) -> bool {
+        matches!(self.root(), Error::Interrupted { .. })
     }
 
     /// Convenience constructor for [`Error::Io`].

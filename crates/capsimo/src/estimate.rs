@@ -222,7 +222,7 @@ pub fn measure_model_rate(factory: &dyn ModelFactory, comm_step_s: f64, workers:
             .into_iter()
             .map(|h| {
                 h.join()
-                    .unwrap_or_else(|_| Err(Error::Other("a timing worker panicked".into())))
+                    .unwrap_or_else(|_| Err(Error::Internal("a timing worker panicked".into())))
             })
             .collect::<Result<Vec<()>>>()
     })?;
@@ -777,7 +777,7 @@ pub fn check_cycle_run(model: &str, cycle: &str, duration_s: f64, comm_step_s: f
     let need = samples * CYCLE_BYTES_PER_SAMPLE;
     let (limit, source) = memory_limit(None);
     if need > limit {
-        return Err(Error::Other(format!(
+        return Err(Error::TooLarge(format!(
             "{model} on cycle '{cycle}': {} s at {comm_step_s} s steps is {} samples, about {} of memory, \
              above the limit of {} ({source})",
             duration_s,

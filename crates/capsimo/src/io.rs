@@ -138,6 +138,18 @@ struct Manifest {
 }
 
 impl OutputDir {
+    /// The files the previous capsimo run wrote into `root`, as its manifest
+    /// lists them (relative paths; empty when there is none), so that a
+    /// command can refuse to replace another command's outputs.
+    pub fn previous_files(root: &Path) -> Vec<PathBuf> {
+        match std::fs::read_to_string(root.join(MANIFEST_FILE)) {
+            Ok(t) => serde_json::from_str::<Manifest>(&t)
+                .map(|m| m.files)
+                .unwrap_or_default(),
+            Err(_) => Vec::new(),
+        }
+    }
+
     /// Creates `root` if needed, locks it and opens a staging folder in it.
     pub fn open(root: &Path) -> Result<OutputDir> {
         std::fs::create_dir_all(root).map_err(|e| Error::io(root, e))?;
@@ -151,11 +163,10 @@ impl OutputDir {
         match lock.try_lock() {
             Ok(()) => {}
             Err(std::fs::TryLockError::WouldBlock) => {
-                return Err(Error::Other(format!(
-                    "{}: another capsimo run is writing into this folder (it holds {LOCK_FILE}); \
-                     wait for it to finish or give another --out",
-                    root.display()
-                )))
+                return Err(Error::Busy {
+                    folder: root.to_path_buf(),
+                    lock: LOCK_FILE.to_string(),
+                })
             }
             Err(std::fs::TryLockError::Error(e)) => return Err(Error::io(&lock_path, e)),
         }
@@ -241,8 +252,10 @@ impl OutputDir {
             tool: format!("capsimo {}", env!("CARGO_PKG_VERSION")),
             files: new_files.clone(),
         };
-        let text = serde_json::to_string_pretty(&manifest)
-            .map_err(|e| Error::Other(format!("cannot write the output manifest: {e}")))?;
+        let text = serde_json::to_string_pretty(&manifest).map_err(|e| Error::Serialize {
+            what: "the output manifest".into(),
+            message: e.to_string(),
+        })?;
         write_atomic(&manifest_path, text.as_bytes())?;
         drop(staging);
         let tops: BTreeSet<PathBuf> = new_files

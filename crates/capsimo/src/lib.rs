@@ -15,6 +15,7 @@ pub use error::{Error, Result};
 pub mod cycle;
 pub mod map;
 pub mod optimize;
+pub mod pipeline;
 pub mod quasistatic;
 pub mod sim;
 pub mod simplify;

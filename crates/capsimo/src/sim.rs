@@ -105,7 +105,11 @@ pub fn run_cycle(model: &mut BoundModel, cycle: &DriveCycle, opts: &CycleRunOpti
         "running a drive cycle",
     )?;
     if cycle.time_s.len() < 2 {
-        return Err(Error::Other(format!("cycle '{}' has fewer than 2 samples", cycle.name)));
+        return Err(Error::InvalidCycle {
+            cycle: cycle.name.clone(),
+            index: 0,
+            message: "fewer than 2 samples".into(),
+        });
     }
     let mut extra_idx = Vec::with_capacity(opts.extra_signals.len());
     for name in &opts.extra_signals {
@@ -117,10 +121,12 @@ pub fn run_cycle(model: &mut BoundModel, cycle: &DriveCycle, opts: &CycleRunOpti
     }
     for (role, _) in &opts.overrides {
         if !role.is_input() {
-            return Err(Error::Other(format!(
-                "override of '{}': it is not an input role",
-                role.key()
-            )));
+            return Err(Error::Causality {
+                model: model.name().to_string(),
+                signal: role.key().to_string(),
+                actual: "not an input role".into(),
+                wanted: "an override".into(),
+            });
         }
     }
     model.reset()?;

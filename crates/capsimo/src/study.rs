@@ -646,7 +646,10 @@ impl Study {
 
     /// The effective configuration (defaults filled in) as TOML, to be written next to results.
     pub fn effective_toml(&self) -> Result<String> {
-        toml::to_string_pretty(self).map_err(|e| Error::Other(format!("cannot serialize the study: {e}")))
+        toml::to_string_pretty(self).map_err(|e| Error::Serialize {
+            what: "the study".into(),
+            message: e.to_string(),
+        })
     }
 }
 

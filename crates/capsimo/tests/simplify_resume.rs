@@ -94,10 +94,22 @@ fn interrupted_run_resumes_bit_identically() {
         after: 2,
         seen: AtomicUsize::new(0),
     };
-    let e = run(Some(dir.path()), &stop)
-        .err()
-        .expect("the run must stop")
-        .to_string();
+    let err = run(Some(dir.path()), &stop).err().expect("the run must stop");
+    // Typed: a caller matches the interruption, how much was finished and where it is kept.
+    match err.root() {
+        capsimo::Error::Interrupted {
+            finished,
+            total,
+            kept_in: Some(journal),
+            ..
+        } => assert!(
+            *finished >= 2 && finished < total && journal.starts_with(dir.path()),
+            "{err}"
+        ),
+        other => panic!("not an Interrupted error: {other:?}"),
+    }
+    assert!(err.is_interrupted());
+    let e = err.to_string();
     assert!(e.contains("interrupted") && e.contains("resume"), "{e}");
     let kept = journal_lines(dir.path());
     assert!((2..5).contains(&kept), "{kept} chains kept");

@@ -20,9 +20,14 @@ pub struct Args {
     /// Drive cycle: a built-in name (see `capsimo cycles`) or a CSV file.
     #[arg(long)]
     pub cycle: String,
-    /// Output folder (created).
+    /// Output folder (created). A folder holding another command's outputs (a `run`'s
+    /// results.json, maps, report) is refused, since simulate's files would replace them
+    /// there; give another folder, or --force to replace them.
     #[arg(long)]
     pub out: PathBuf,
+    /// Write into --out even when it holds another command's outputs, which are then removed.
+    #[arg(long)]
+    pub force: bool,
     /// Vehicle file (TOML) overriding the built-in model's parameters.
     #[arg(long)]
     pub vehicle: Option<PathBuf>,
@@ -137,6 +142,7 @@ pub fn run(args: Args) -> Result<()> {
         ..Default::default()
     };
     capsimo::estimate::check_cycle_run(&args.model, &cycle.name, cycle.duration_s(), args.comm_step)?;
+    refuse_foreign_outputs(&args.out, args.force)?;
     let out_dir = super::plan::open_out(&args.out)?;
     let out = out_dir.path().to_path_buf();
     let run = run_cycle(&mut bound, &cycle, &opts)?;
@@ -343,4 +349,30 @@ pub fn run(args: Args) -> Result<()> {
         args.out.display()
     );
     Ok(())
+}
+
+/// The files `simulate` writes; any other file a previous run listed in the
+/// folder's manifest belongs to another command (`run`, `optimize`, `simplify`).
+const SIMULATE_FILES: [&str; 3] = ["trace.csv", "summary.json", "vehicle.toml"];
+
+/// Refuses an output folder holding another command's outputs, which the
+/// commit would remove, unless `force`.
+fn refuse_foreign_outputs(root: &Path, force: bool) -> Result<()> {
+    let foreign: Vec<PathBuf> = capsimo::io::OutputDir::previous_files(root)
+        .into_iter()
+        .filter(|f| !SIMULATE_FILES.iter().any(|s| f.as_os_str() == *s))
+        .collect();
+    if foreign.is_empty() || force {
+        return Ok(());
+    }
+    let mut named: Vec<String> = foreign.iter().take(4).map(|f| f.display().to_string()).collect();
+    if foreign.len() > named.len() {
+        named.push(format!("… {} files in all", foreign.len()));
+    }
+    bail!(
+        "{} holds the outputs of another capsimo command ({}); simulating into it would remove them. \
+         Give another --out folder, or --force to replace them",
+        root.display(),
+        named.join(", ")
+    )
 }

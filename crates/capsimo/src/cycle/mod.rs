@@ -83,9 +83,10 @@ impl std::str::FromStr for SpeedUnit {
             "mps" | "m/s" => Ok(SpeedUnit::Mps),
             "kmh" | "km/h" | "kph" => Ok(SpeedUnit::Kmh),
             "mph" => Ok(SpeedUnit::Mph),
-            other => Err(Error::Other(format!(
-                "unknown speed unit '{other}' (expected mps, kmh or mph)"
-            ))),
+            other => Err(Error::UnknownUnit {
+                unit: other.to_string(),
+                expected: "mps, kmh or mph".into(),
+            }),
         }
     }
 }

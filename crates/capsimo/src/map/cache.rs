@@ -23,7 +23,10 @@ const KEY_DOMAIN: &str = "capsimo-map-cache/v1";
 /// and infinities as `null`. Independent of struct field order and of
 /// serde_json's `preserve_order` feature.
 pub fn canonical_json(value: &impl Serialize) -> Result<String> {
-    let v = serde_json::to_value(value).map_err(|e| Error::Other(format!("cannot serialize cache key input: {e}")))?;
+    let v = serde_json::to_value(value).map_err(|e| Error::Serialize {
+        what: "the cache key input".into(),
+        message: e.to_string(),
+    })?;
     let mut out = String::new();
     write_canonical(&v, &mut out);
     Ok(out)

@@ -62,7 +62,10 @@ pub fn write_csv_string(map: &GridMap) -> Result<String> {
         header.push(header_cell("output", &o.name, &o.unit)?);
     }
     let mut w = csv::WriterBuilder::new().from_writer(Vec::new());
-    let werr = |e: csv::Error| Error::Other(format!("cannot write CSV: {e}"));
+    let werr = |e: csv::Error| Error::Serialize {
+        what: "CSV".into(),
+        message: e.to_string(),
+    };
     w.write_record(&header).map_err(werr)?;
     let nd = map.axes().len();
     let mut x = vec![0.0; nd];
@@ -76,10 +79,14 @@ pub fn write_csv_string(map: &GridMap) -> Result<String> {
         }
         w.write_record(&row).map_err(werr)?;
     }
-    let bytes = w
-        .into_inner()
-        .map_err(|e| Error::Other(format!("cannot write CSV: {e}")))?;
-    String::from_utf8(bytes).map_err(|e| Error::Other(format!("CSV is not UTF-8: {e}")))
+    let bytes = w.into_inner().map_err(|e| Error::Serialize {
+        what: "CSV".into(),
+        message: e.to_string(),
+    })?;
+    String::from_utf8(bytes).map_err(|e| Error::Serialize {
+        what: "CSV (not UTF-8)".into(),
+        message: e.to_string(),
+    })
 }
 
 /// Writes the map as long-format CSV to `path` (atomically, streamed: a map of

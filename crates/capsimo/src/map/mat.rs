@@ -79,7 +79,7 @@ pub fn read_mat_bytes(bytes: &[u8], file: &Path) -> Result<QuasiStaticMap> {
 }
 
 fn push_tag(out: &mut Vec<u8>, ty: u32, n: usize) -> Result<()> {
-    let n = u32::try_from(n).map_err(|_| Error::Other("MAT-file element larger than 4 GiB".into()))?;
+    let n = u32::try_from(n).map_err(|_| Error::TooLarge("MAT-file element larger than 4 GiB".into()))?;
     out.extend_from_slice(&ty.to_le_bytes());
     out.extend_from_slice(&n.to_le_bytes());
     Ok(())
@@ -114,7 +114,7 @@ fn write_matrix(out: &mut Vec<u8>, name: &str, var: &Var) -> Result<()> {
     // Dimensions.
     push_tag(&mut body, MI_INT32, 4 * dims.len())?;
     for d in &dims {
-        let d = i32::try_from(*d).map_err(|_| Error::Other(format!("dimension {d} too large for a MAT-file")))?;
+        let d = i32::try_from(*d).map_err(|_| Error::TooLarge(format!("dimension {d} too large for a MAT-file")))?;
         body.extend_from_slice(&d.to_le_bytes());
     }
     pad8(&mut body);

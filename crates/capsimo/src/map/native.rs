@@ -40,8 +40,10 @@ struct OutputRepr {
 
 /// Serializes a map to the native JSON text.
 pub fn to_json_string(map: &QuasiStaticMap) -> Result<String> {
-    serde_json::to_string(&repr_of(map))
-        .map_err(|e| Error::Other(format!("cannot serialize map '{}': {e}", map.meta.kind)))
+    serde_json::to_string(&repr_of(map)).map_err(|e| Error::Serialize {
+        what: format!("map '{}'", map.meta.kind),
+        message: e.to_string(),
+    })
 }
 
 fn repr_of(map: &QuasiStaticMap) -> FileRepr {

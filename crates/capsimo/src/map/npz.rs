@@ -22,8 +22,14 @@ const MAX_MEMBER_BYTES: u64 = (1 << 16) + 8 * crate::map::MAX_POINTS as u64;
 /// equal maps give equal bytes).
 pub fn write_npz_bytes(q: &QuasiStaticMap) -> Result<Vec<u8>> {
     let vars = to_vars(q)?;
-    let zerr = |e: zip::result::ZipError| Error::Other(format!("cannot build .npz for map '{}': {e}", q.meta.kind));
-    let ioerr = |e: std::io::Error| Error::Other(format!("cannot build .npz for map '{}': {e}", q.meta.kind));
+    let zerr = |e: zip::result::ZipError| Error::Serialize {
+        what: format!(".npz of map '{}'", q.meta.kind),
+        message: e.to_string(),
+    };
+    let ioerr = |e: std::io::Error| Error::Serialize {
+        what: format!(".npz of map '{}'", q.meta.kind),
+        message: e.to_string(),
+    };
     let mut zw = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
     let opts = zip::write::SimpleFileOptions::default()
         .compression_method(zip::CompressionMethod::Deflated)

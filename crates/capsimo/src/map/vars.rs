@@ -97,7 +97,10 @@ pub(crate) fn to_vars(q: &QuasiStaticMap) -> Result<Vec<(String, Var)>> {
         meta: q.meta.clone(),
         limits: q.limits.clone(),
     })
-    .map_err(|e| Error::Other(format!("cannot serialize metadata of map '{}': {e}", q.meta.kind)))?;
+    .map_err(|e| Error::Serialize {
+        what: format!("metadata of map '{}'", q.meta.kind),
+        message: e.to_string(),
+    })?;
     let shape = map.grid().shape();
     let mut vars = vec![
         (V_FORMAT.to_string(), Var::Text(vec![FORMAT_TAG.to_string()])),

@@ -114,7 +114,7 @@ pub fn brute_force_slice(
     )?;
     let counts: Vec<usize> = (0..whole.len()).map(|k| whole.controls_n(k).len()).collect();
     let first = pick_slice(stages, &counts)
-        .ok_or_else(|| Error::Other(format!("no {SLICE_STAGES} consecutive moving stages to check on")))?;
+        .ok_or_else(|| Error::CheckNotMade(format!("no {SLICE_STAGES} consecutive moving stages to check on")))?;
     brute_force_slice_at(stages, fuel, em, optimum, soc_window, first)
 }
 
@@ -128,7 +128,7 @@ pub fn brute_force_slice_at(
     first: usize,
 ) -> Result<BruteForceCheck> {
     if first + SLICE_STAGES > stages.len() {
-        return Err(Error::Other(format!(
+        return Err(Error::CheckNotMade(format!(
             "a slice of {SLICE_STAGES} stages from stage {first} does not fit in {} stages",
             stages.len()
         )));
@@ -159,7 +159,9 @@ pub fn brute_force_slice_at(
     let lo = (soc0 - 1.5 * reach).max(soc_window.0);
     let hi = (soc0 + 1.5 * reach).min(soc_window.1);
     if hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater) {
-        return Err(Error::Other("the slice cannot move soc: nothing to check".to_string()));
+        return Err(Error::CheckNotMade(
+            "the slice cannot move soc: nothing to check".to_string(),
+        ));
     }
     let p = ParallelProblem::new(slice, fuel, em, SLICE_CONTROL_POINTS, lo, hi)?;
     let n: Vec<usize> = (0..p.len()).map(|k| p.controls_n(k).len()).collect();
@@ -183,18 +185,20 @@ pub fn brute_force_slice_at(
         break;
     }
     if !brute.is_finite() {
-        return Err(Error::Other("no control sequence of the slice is feasible".to_string()));
+        return Err(Error::CheckNotMade(
+            "no control sequence of the slice is feasible".to_string(),
+        ));
     }
     let solve = |points: usize| -> Result<f64> {
-        let grid = RegularGrid::new(lo, hi, points).map_err(|e| Error::Other(e.to_string()))?;
+        let grid = RegularGrid::new(lo, hi, points).map_err(|e| Error::CheckNotMade(e.to_string()))?;
         let kernel = Kernel::new(&p, &grid);
         let terminal = Terminal::Values(grid.values().iter().map(|&x| -lambda * x).collect());
-        let sol = backward_1d(&kernel, &grid, &terminal).map_err(|e| Error::Other(format!("slice DP: {e}")))?;
+        let sol = backward_1d(&kernel, &grid, &terminal).map_err(|e| Error::CheckNotMade(format!("slice DP: {e}")))?;
         let traj = sol
             .forward(&kernel, soc0)
-            .map_err(|e| Error::Other(format!("slice DP forward: {e}")))?;
+            .map_err(|e| Error::CheckNotMade(format!("slice DP forward: {e}")))?;
         sequence_cost(&p, &traj.u, soc0, lambda, lo, hi)
-            .ok_or_else(|| Error::Other("the slice DP's trajectory leaves the window".to_string()))
+            .ok_or_else(|| Error::CheckNotMade("the slice DP's trajectory leaves the window".to_string()))
     };
     let dp = solve(SLICE_SOC_POINTS)?;
     let dp_fine = solve(2 * SLICE_SOC_POINTS - 1)?;
@@ -266,14 +270,14 @@ pub fn rule_based_check(
     settings: &DpSetup,
     trace: &Trace,
 ) -> Result<RuleBasedCheck> {
-    let soc = trace
-        .soc
-        .as_ref()
-        .ok_or_else(|| Error::Other(format!("trace {} records no soc", trace.name)))?;
-    let flow = trace
-        .fuel_kg_s
-        .as_ref()
-        .ok_or_else(|| Error::Other(format!("trace {} records no fuel flow", trace.name)))?;
+    let soc = trace.soc.as_ref().ok_or_else(|| Error::TraceLacks {
+        trace: trace.name.clone(),
+        what: "soc".into(),
+    })?;
+    let flow = trace.fuel_kg_s.as_ref().ok_or_else(|| Error::TraceLacks {
+        trace: trace.name.clone(),
+        what: "fuel flow".into(),
+    })?;
     let t = &trace.time_s;
     let at = |x: f64, y: &[f64]| super::at_time(t, y, x);
     let mut soc_at: Vec<f64> = stages.iter().map(|s| at(s.t_s, soc)).collect();

@@ -7,6 +7,7 @@
 pub mod charge;
 pub mod checks;
 pub mod multistate;
+pub mod problem;
 mod replay;
 pub mod variants;
 
@@ -274,7 +275,7 @@ fn dp_error(e: DpError, stages: &[Stage], setup: &DpSetup, forward: bool) -> Err
                 message,
             }
         }
-        other => Error::Other(format!("dynamic programming failed: {other}")),
+        other => Error::Dp(other.to_string()),
     }
 }
 
@@ -489,7 +490,7 @@ pub fn recover_em_policy(p: &ParallelProblem<'_>, soc_at: &[f64]) -> Result<Vec<
 /// are taken as they are, the others recovered from soc.
 pub fn recover_em_policy_fixed(p: &ParallelProblem<'_>, soc_at: &[f64], fixed: &[Option<f64>]) -> Result<Vec<f64>> {
     if soc_at.len() != p.len() + 1 || fixed.len() != p.len() {
-        return Err(Error::Other(format!(
+        return Err(Error::LengthMismatch(format!(
             "recorded soc has {} values and {} fixed forces for {} stages (+1 soc needed)",
             soc_at.len(),
             fixed.len(),

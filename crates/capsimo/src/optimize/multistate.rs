@@ -348,6 +348,16 @@ impl<'a> ModalProblem<'a> {
         (fuel, soc_next, split)
     }
 
+    /// The soc window [soc_min, soc_max] (for `problem::PowertrainProblem`).
+    pub fn soc_window(&self) -> (f64, f64) {
+        (self.soc_min, self.soc_max)
+    }
+
+    /// The switching costs and the soc a start draws (for `problem::PowertrainProblem`).
+    pub fn switch_costs(&self) -> SwitchCosts {
+        self.costs
+    }
+
     /// The switch cost and soc shift from mode `a` to mode `b`.
     fn switch(&self, a: usize, b: usize) -> (f64, f64) {
         let (ea, eb) = (Self::engine_on(a), Self::engine_on(b));

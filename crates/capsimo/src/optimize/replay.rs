@@ -18,11 +18,13 @@ pub fn trace_from_run(run: &CycleRun, name: &str) -> Result<Trace> {
     let mut gear = Vec::with_capacity(run.gear.len());
     for (i, &g) in run.gear.iter().enumerate() {
         if !(g.is_finite() && g >= 0.0) {
-            return Err(Error::Other(format!(
-                "{name}: the model reports no gear at t = {} s (role 'gear' unbound or not finite); \
-                 the quasi-static model needs the gear sequence",
-                run.time_s.get(i).copied().unwrap_or(f64::NAN)
-            )));
+            return Err(Error::TraceLacks {
+                trace: name.to_string(),
+                what: format!(
+                    "gear at t = {} s (role 'gear' unbound or not finite); the quasi-static model needs the gear sequence",
+                    run.time_s.get(i).copied().unwrap_or(f64::NAN)
+                ),
+            });
         }
         gear.push(g.round() as u32);
     }
@@ -116,7 +118,7 @@ pub fn replay_split(
         || f_ice_n.len() != stages.len()
         || soc_plan.len() != stages.len() + 1
     {
-        return Err(Error::Other(format!(
+        return Err(Error::LengthMismatch(format!(
             "replay: {} stages, {} EM forces, {} engine forces, {} soc values",
             stages.len(),
             f_em_n.len(),

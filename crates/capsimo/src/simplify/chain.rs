@@ -254,10 +254,15 @@ impl Settler {
 
     /// A request as JSON, run on `m`, its reply as JSON (what a worker process serves).
     pub fn run_json(&mut self, m: &mut BoundModel, request: &str) -> Result<String> {
-        let req: SettleRequest =
-            serde_json::from_str(request).map_err(|e| Error::Other(format!("settle request: {e}")))?;
+        let req: SettleRequest = serde_json::from_str(request).map_err(|e| Error::Serialize {
+            what: "settle request".into(),
+            message: e.to_string(),
+        })?;
         let reply = self.run(m, &req)?;
-        serde_json::to_string(&reply).map_err(|e| Error::Other(format!("settle reply: {e}")))
+        serde_json::to_string(&reply).map_err(|e| Error::Serialize {
+            what: "settle reply".into(),
+            message: e.to_string(),
+        })
     }
 
     /// Land the force of one grid point: up to [`MAX_FORCE_CORRECTIONS`] settles.
@@ -270,7 +275,7 @@ impl Settler {
             soc_level,
         } = *req
         else {
-            return Err(Error::Other("settle: not a point request".into()));
+            return Err(Error::Internal("settle: not a point request".into()));
         };
         let soc_level = soc_level.unwrap_or(f64::NAN);
         let tol_v = self.setup.tol_speed_step_mps;
@@ -497,8 +502,10 @@ impl<'a> ChainRunner<'a> {
         let name = m.name().to_string();
         let remote = match m.remote() {
             Some(r) => {
-                let json =
-                    serde_json::to_string(settler.setup()).map_err(|e| Error::Other(format!("settle setup: {e}")))?;
+                let json = serde_json::to_string(settler.setup()).map_err(|e| Error::Serialize {
+                    what: "settle setup".into(),
+                    message: e.to_string(),
+                })?;
                 r.call("settle-setup", &json).map_err(|e| Error::Model {
                     model: name,
                     message: format!("settle-setup: {}", e.0),
@@ -529,18 +536,23 @@ impl<'a> ChainRunner<'a> {
     /// simulated time and the model's end are booked here.
     fn settle_request(&mut self, req: SettleRequest) -> Result<SettleReply> {
         let reply = if self.remote {
-            let json = serde_json::to_string(&req).map_err(|e| Error::Other(format!("settle request: {e}")))?;
+            let json = serde_json::to_string(&req).map_err(|e| Error::Serialize {
+                what: "settle request".into(),
+                message: e.to_string(),
+            })?;
             let name = self.m.name().to_string();
             let remote = self
                 .m
                 .remote()
-                .ok_or_else(|| Error::Other("the model no longer runs the settle loop".into()))?;
+                .ok_or_else(|| Error::Internal("the model no longer runs the settle loop".into()))?;
             let text = remote.call("settle", &json).map_err(|e| Error::Model {
                 model: name,
                 message: format!("settle: {}", e.0),
             })?;
-            serde_json::from_str::<SettleReply>(&text)
-                .map_err(|e| Error::Other(format!("settle reply '{text}': {e}")))?
+            serde_json::from_str::<SettleReply>(&text).map_err(|e| Error::Serialize {
+                what: format!("settle reply '{text}'"),
+                message: e.to_string(),
+            })?
         } else {
             self.settler.run(&mut self.m, &req)?
         };
@@ -744,7 +756,7 @@ impl<'a> ChainRunner<'a> {
             let o = self
                 .settle_request(req)?
                 .point
-                .ok_or_else(|| Error::Other("settle reply without a point outcome".into()))?;
+                .ok_or_else(|| Error::Internal("settle reply without a point outcome".into()))?;
             road_est = o.road_est;
             let (accepted, mut unsettled, offset, settle_s) = (o.accepted, o.unsettled, o.offset, o.settle_s);
             if self.ended_at.is_some() {
@@ -808,7 +820,7 @@ pub(crate) fn chain_label(grid: &MapGrid, chain: ChainId) -> String {
 
 /// Wrap an error from inside a chain with where it happened.
 pub(crate) fn chain_error(grid: &MapGrid, chain: ChainId, e: Error) -> Error {
-    Error::Other(format!("{}: {e}", chain_label(grid, chain)))
+    e.context(chain_label(grid, chain))
 }
 
 mod f64_bits {

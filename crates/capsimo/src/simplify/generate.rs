@@ -181,11 +181,10 @@ pub fn generate(job: &Job<'_>, observer: &dyn Observer) -> Result<SimplifyOutcom
         // f_aux before f_EM: f_EM's validation replays the drain where the machine gives no force.
         Powertrain::Parallel => &[MapKind::Ice, MapKind::Aux, MapKind::Em],
         Powertrain::Combined => {
-            return Err(Error::Other(
-                "automatic simplification of the combined powertrain (f_EM1, f_EM2, f_trn) is not implemented; \
-                 give its maps with `maps = { ... }`"
-                    .to_string(),
-            ))
+            return Err(Error::Unsupported {
+                what: "automatic simplification of the combined powertrain (f_EM1, f_EM2, f_trn)".into(),
+                message: "is not implemented; give its maps with `maps = { ... }`".into(),
+            })
         }
     };
     let identity = job.factory.identity();
@@ -276,10 +275,11 @@ pub fn model_gears(factory: &dyn ModelFactory, settings: &SimplifySettings) -> R
         gears.push(k);
     }
     if gears.is_empty() {
-        return Err(Error::Other(format!(
-            "model '{}' engages no gear when asked for gear 1 (role gear_request); list the gears in simplify.gears",
-            m.name()
-        )));
+        return Err(Error::Model {
+            model: m.name().to_string(),
+            message: "engages no gear when asked for gear 1 (role gear_request); list the gears in simplify.gears"
+                .into(),
+        });
     }
     Ok(gears)
 }
@@ -528,7 +528,7 @@ fn generate_map(
         round += 1;
     }
     let (qs, vals, selected_round, sel_grid, sel_results) =
-        best.ok_or_else(|| Error::Other("no map produced".to_string()))?;
+        best.ok_or_else(|| Error::Internal("no map produced".to_string()))?;
     let wall_s = t_start.elapsed().as_secs_f64();
     let slowest = first_round_results.iter().map(|r| r.max_settle_s).fold(0.0, f64::max);
     let (fixed_s, ratio) = if job.compare_fixed_stop && slowest > 0.0 {
@@ -725,7 +725,7 @@ fn run_round(
             if let Some(j) = &journal {
                 let appended = j
                     .lock()
-                    .map_err(|_| Error::Other("journal lock poisoned".to_string()))
+                    .map_err(|_| Error::Internal("journal lock poisoned".to_string()))
                     .and_then(|mut j| j.append(&r));
                 if let Err(e) = appended {
                     return report_error(e);
@@ -759,7 +759,7 @@ fn run_round(
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(n_workers)
             .build()
-            .map_err(|e| Error::Other(format!("cannot start {n_workers} worker threads: {e}")))?;
+            .map_err(|e| Error::Internal(format!("cannot start {n_workers} worker threads: {e}")))?;
         pool.broadcast(|_| worker());
     }
     if let Some(e) = first_error.into_inner().ok().flatten() {
@@ -769,13 +769,17 @@ fn run_round(
         slots.insert(r.chain, r);
     }
     if slots.len() < chains.len() {
-        return Err(Error::Other(format!(
-            "{} map generation interrupted with {} of {} chains finished; they are kept in {} — run again to resume",
-            grid.kind,
-            slots.len(),
-            chains.len(),
-            journal_path.map_or_else(|| "memory only (no cache dir)".to_string(), |p| p.display().to_string())
-        )));
+        return Err(Error::Interrupted {
+            what: format!("{} map generation", grid.kind),
+            finished: slots.len(),
+            total: chains.len(),
+            unit: "chains".into(),
+            kept_in: journal_path.map(Path::to_path_buf),
+            resume: format!(
+                "they are kept in {} — run again to resume",
+                journal_path.map_or_else(|| "memory only (no cache dir)".to_string(), |p| p.display().to_string())
+            ),
+        });
     }
     let ordered = chains.iter().filter_map(|c| slots.remove(c)).collect();
     Ok((ordered, from_journal))

@@ -57,7 +57,10 @@ impl Journal {
 
     /// Append one finished chain and make it durable before returning.
     pub fn append(&mut self, r: &ChainResult) -> Result<()> {
-        let mut line = serde_json::to_string(r).map_err(|e| Error::Other(format!("journal entry: {e}")))?;
+        let mut line = serde_json::to_string(r).map_err(|e| Error::Serialize {
+            what: "journal entry".into(),
+            message: e.to_string(),
+        })?;
         line.push('\n');
         self.file
             .write_all(line.as_bytes())

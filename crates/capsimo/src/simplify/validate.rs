@@ -136,9 +136,10 @@ pub fn validate_map(
         MapKind::Ice => Replay::Ice(IceMap::new(map)?),
         MapKind::Em => Replay::Em(EmMap::with_drain(map, drain)?),
         MapKind::Aux => {
-            return Err(Error::Other(
-                "the no-traction drain f_aux is not validated on a cycle".to_string(),
-            ))
+            return Err(Error::Unsupported {
+                what: "the no-traction drain f_aux".into(),
+                message: "is not validated on a cycle".into(),
+            })
         }
     };
     let hold_applied = soc_hold.filter(|_| m.has(Role::Soc) && m.has(Role::SocDot) && m.has(Role::SocDisturbance));
