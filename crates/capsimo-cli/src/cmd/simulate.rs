@@ -358,10 +358,12 @@ const SIMULATE_FILES: [&str; 3] = ["trace.csv", "summary.json", "vehicle.toml"];
 /// Refuses an output folder holding another command's outputs, which the
 /// commit would remove, unless `force`.
 fn refuse_foreign_outputs(root: &Path, force: bool) -> Result<()> {
-    let foreign: Vec<PathBuf> = capsimo::io::OutputDir::previous_files(root)
+    let mut foreign: Vec<PathBuf> = capsimo::io::OutputDir::previous_files(root)
         .into_iter()
         .filter(|f| !SIMULATE_FILES.iter().any(|s| f.as_os_str() == *s))
         .collect();
+    // The top-level files (results.json, report.html) name the command best: first.
+    foreign.sort_by_key(|f| (f.components().count(), f.clone()));
     if foreign.is_empty() || force {
         return Ok(());
     }
