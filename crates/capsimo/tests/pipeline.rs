@@ -117,7 +117,7 @@ threads = 2
 }
 
 #[test]
-fn a_study_stopped_by_its_observer_resumes_and_returns_typed_results() {
+fn a_study_stopped_by_its_observer_resumes_and_tells_its_steps() {
     let tmp = tempfile::tempdir().unwrap();
     let study = study(tmp.path());
     let cache = tmp.path().join("cache");
@@ -139,7 +139,14 @@ fn a_study_stopped_by_its_observer_resumes_and_returns_typed_results() {
         convergence: false,
         cache_dir: cache,
     };
-    let outcome = run_study(&study, &Toy, &all, &run_opts).unwrap();
+    // The toy model has no split-command roles: the study runs from the cache up to the
+    // replay, which is refused naming the missing role (typed, matched through the context).
+    let err = run_study(&study, &Toy, &all, &run_opts).err().expect("no replay roles");
+    match err.root() {
+        capsimo::Error::MissingRole { role, .. } => assert_eq!(role, "split_command_enable", "{err}"),
+        other => panic!("not MissingRole: {other:?}"),
+    }
+    assert!(err.to_string().starts_with("configuration 'toy': "), "{err}");
     let seen = all.seen();
     for want in [
         "estimate",
@@ -149,21 +156,21 @@ fn a_study_stopped_by_its_observer_resumes_and_returns_typed_results() {
         "driving toy",
         "optimising toy",
         "replaying toy",
-        "evaluated toy",
     ] {
         assert!(seen.contains(&want.to_string()), "{want} missing from {seen:?}");
     }
     let pos = |w: &str| seen.iter().position(|s| s == w).unwrap();
-    assert!(pos("cached toy") < pos("optimising toy") && pos("optimising toy") < pos("evaluated toy"));
-    // Typed results, no file written: the optimum, its replay and every figure with its soc.
-    assert_eq!(outcome.simplified, vec!["toy".to_string()]);
-    let c = &outcome.results.configurations[0];
-    assert_eq!(c.name, "toy");
-    assert!(c.fuel_kg > 0.0 && c.fuel_kg.is_finite(), "{}", c.fuel_kg);
-    assert!(c.fuel_kg_replayed.is_some_and(|f| f > 0.0));
-    assert!(c.figures.iter().all(|f| f.soc_final.is_some()), "{:?}", c.figures);
-    assert!(outcome.evaluated[0].replay.is_some());
-    outcome.results.check().unwrap();
-    let csv = outcome.trajectories.to_csv();
-    assert!(csv.starts_with("time_s,") && csv.contains("toy.soc_start"), "{csv}");
+    assert!(pos("cached toy") < pos("driving toy") && pos("optimising toy") < pos("replaying toy"));
+    assert!(!seen.contains(&"evaluated toy".to_string()), "{seen:?}");
+    // Maps only (no model run): the typed results a caller reads without any file.
+    let made = simplify_study(&study, &Toy, &Recorder::new(usize::MAX), &opts).unwrap();
+    let (name, outcome) = &made.configurations[0];
+    assert_eq!(name, "toy");
+    assert!(outcome.maps.get("f_ice").is_some() && outcome.maps.get("f_em").is_some());
+    assert!(
+        outcome.report.maps[0].rounds[0].chains_from_journal > 0,
+        "the interrupted chains are reused"
+    );
+    let json = made.report_json(&study).unwrap();
+    assert_eq!(json["configurations"][0]["name"], "toy");
 }
