@@ -261,7 +261,7 @@ pub fn validation_of(config: &str, v: &capsimo::simplify::Validation) -> Figure 
 /// Engine starts against fuel over a sweep of eq. 26's start cost c1 (issue 12 item 7): one
 /// point per c1, the charge-corrected figure where the study has a correction (the plans end at
 /// different socs, so their raw fuel is not comparable), the raw figure otherwise.
-pub fn switching_sweep(config: &str, points: &[capsimo::optimize::switching::SwitchingSweepPoint]) -> Figure {
+pub fn switching_sweep(config: &str, points: &[capsimo::optimize::c1_sweep::SwitchingSweepPoint]) -> Figure {
     let corrected = points.iter().all(|p| p.corrected_l_per_100km.is_some());
     let y_label = if corrected {
         "fuel, charge-corrected [l/100 km]"
@@ -331,7 +331,7 @@ mod tests {
 
     #[test]
     fn the_switching_sweep_plots_corrected_fuel_only_when_every_point_has_it() {
-        use capsimo::optimize::switching::{EngineOnTimes, SwitchingSweepPoint};
+        use capsimo::optimize::c1_sweep::{EngineOnTimes, SwitchingSweepPoint};
         let p = |c1: f64, starts: usize, raw: f64, corr: Option<f64>| SwitchingSweepPoint {
             c1_kg: c1,
             fuel_kg: 0.3,

@@ -132,6 +132,11 @@ pub fn study_figures(study: &Study, evs: &[Evaluated]) -> capsimo::Result<Vec<Fi
     figs.push(figures::ice_histogram(&hist_runs));
     figs.push(figures::cumulative_fuel(&all_runs));
     for e in evs {
+        if let Some(h) = e.hybrid.as_ref().filter(|h| !h.switching_sweep.is_empty()) {
+            figs.push(figures::switching_sweep(&e.prepared.name, &h.switching_sweep));
+        }
+    }
+    for e in evs {
         for v in &e.prepared.validations {
             figs.push(figures::validation_of(&e.prepared.name, v));
         }

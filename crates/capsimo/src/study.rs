@@ -618,7 +618,7 @@ impl Study {
             }
         }
         if let Some(v) = &o.c1_sweep_kg {
-            if let Some(m) = crate::optimize::switching::sweep_values_problem(v) {
+            if let Some(m) = crate::optimize::c1_sweep::sweep_values_problem(v) {
                 return Err(self.err("optimize.c1_sweep_kg", m));
             }
         }

@@ -9,7 +9,7 @@ pub mod checks;
 pub mod multistate;
 pub mod problem;
 mod replay;
-pub mod switching;
+pub mod c1_sweep;
 pub mod variants;
 
 pub use replay::{replay_split, trace_from_run, SplitPlan, REPLAY_SOC_GAIN_N};
@@ -631,6 +631,9 @@ pub struct HybridEvaluation {
     /// `[optimize] states` ask for it ([`multistate::evaluate_multi_state`]).
     #[serde(default)]
     pub multi_state: Option<multistate::ModalOptimum>,
+    /// The multi-state optimum over the study's `c1_sweep_kg` (engine starts against fuel).
+    #[serde(default)]
+    pub switching_sweep: Vec<c1_sweep::SwitchingSweepPoint>,
 }
 
 /// Linear interpolation of a trace signal at time `t`.
@@ -721,6 +724,7 @@ pub fn evaluate_hybrid(
         engine_use,
         notes,
         multi_state: None,
+        switching_sweep: Vec::new(),
     })
 }
 

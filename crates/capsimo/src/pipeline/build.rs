@@ -159,6 +159,24 @@ pub fn figures_of(study: &Study, e: &Evaluated) -> Vec<FuelFigure> {
             run_trace(&a.run),
         ));
     }
+    if let Some(m) = &h.multi_state {
+        let mut f = figure(
+            study,
+            c,
+            "multi-state optimum (engine state a DP state, eq. 26)",
+            "quasi-static",
+            m.run.fuel_kg,
+            m.run.distance_m,
+            Some(m.run.soc_final()),
+            run_trace(&m.run),
+        );
+        f.notes.push(format!(
+            "{} engine starts, {} stops, {} gear shifts; fuel without the switching costs the DP charged",
+            m.starts, m.stops, m.shifts
+        ));
+        f.notes.extend(m.notes.iter().cloned());
+        out.push(f);
+    }
     if let Some(r) = &e.replay {
         let soc_f = r.soc.as_ref().and_then(|s| s.last().copied());
         let mut f = figure(
@@ -474,6 +492,9 @@ pub fn build_results(
             obj.insert("engine_use".into(), to_json(h.engine_use)?);
             if let Some(m) = &h.multi_state {
                 obj.insert("multi_state".into(), to_json(m)?);
+            }
+            if !h.switching_sweep.is_empty() {
+                obj.insert("switching_sweep".into(), to_json(&h.switching_sweep)?);
             }
             extra.insert(e.prepared.name.clone(), serde_json::Value::Object(obj));
             for n in &h.notes {

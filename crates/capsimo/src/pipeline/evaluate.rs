@@ -162,6 +162,17 @@ fn evaluate_one(
             let mut h = evaluate_hybrid(&p.trace, &ice, &em, &setup, dt, true, study.optimize.battery_energy_kwh)?;
             let gears: Vec<u32> = ice_q.map.axes()[0].values().iter().map(|&g| g as u32).collect();
             h.multi_state = multistate::evaluate_multi_state(&h.stages, &ice, &em, &study.optimize, &gears)?;
+            if let Some(c1) = &study.optimize.c1_sweep_kg {
+                h.switching_sweep = crate::optimize::c1_sweep::sweep_engine_start_cost(
+                    &h.stages,
+                    &ice,
+                    &em,
+                    &study.optimize,
+                    &gears,
+                    c1,
+                    Some(&h.charge),
+                )?;
+            }
             if let Some(m) = &h.multi_state {
                 observer.event(&Event::MultiState {
                     configuration: &p.name,

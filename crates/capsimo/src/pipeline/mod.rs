@@ -510,6 +510,13 @@ impl StudyOutcome {
             crate::io::write_atomic(&d.join("trace.csv"), e.prepared.trace.to_csv().as_bytes())?;
             write_map_files(e.prepared.maps.maps.iter().map(|(k, q)| (k.as_str(), q)), &d)?;
         }
+        for e in &self.evaluated {
+            if let Some(h) = e.hybrid.as_ref().filter(|h| !h.switching_sweep.is_empty()) {
+                let name = format!("switching_sweep_{}.csv", sanitize(&e.prepared.name));
+                let csv = crate::optimize::c1_sweep::sweep_csv(&h.switching_sweep);
+                crate::io::write_atomic(&dir.join(name), csv.as_bytes())?;
+            }
+        }
         results::write_data(dir, &self.results, &self.trajectories)?;
         crate::io::write_atomic(&dir.join("study.effective.toml"), study.effective_toml()?.as_bytes())
     }

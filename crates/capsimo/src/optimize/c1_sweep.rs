@@ -34,7 +34,7 @@ pub struct EngineOnTimes {
 /// A run cut by the end of the cycle counts with the length it has.
 pub fn engine_on_times(stages: &[Stage], engine_on: &[bool]) -> Result<EngineOnTimes> {
     if stages.len() != engine_on.len() {
-        return Err(Error::Other(format!(
+        return Err(Error::LengthMismatch(format!(
             "engine-on times: {} stages but {} engine states",
             stages.len(),
             engine_on.len()
@@ -134,7 +134,7 @@ pub fn sweep_engine_start_cost(
             ..o.clone()
         };
         let m: ModalOptimum = evaluate_multi_state(stages, fuel, em, &s, map_gears)?
-            .ok_or_else(|| Error::Other("the sweep's settings lost the engine state".into()))?;
+            .ok_or_else(|| Error::Internal("the sweep's settings lost the engine state".into()))?;
         let soc_final = m.run.soc_final();
         out.push(SwitchingSweepPoint {
             c1_kg: c1,
