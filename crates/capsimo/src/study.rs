@@ -204,6 +204,65 @@ pub enum CostStorageSetting {
     F64,
 }
 
+/// A switching cost of the multi-state DP in the study: kg of fuel, or `"measured"`: what one
+/// switch costs in the configuration's dynamic model, measured through the black box
+/// ([`crate::optimize::switching`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SwitchCost {
+    Kg(f64),
+    Measured,
+}
+
+impl SwitchCost {
+    /// The cost in kg when given as a number.
+    pub fn kg(self) -> Option<f64> {
+        match self {
+            SwitchCost::Kg(x) => Some(x),
+            SwitchCost::Measured => None,
+        }
+    }
+}
+
+impl Serialize for SwitchCost {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        match self {
+            SwitchCost::Kg(x) => s.serialize_f64(*x),
+            SwitchCost::Measured => s.serialize_str("measured"),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for SwitchCost {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = SwitchCost;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a cost in kg of fuel or \"measured\"")
+            }
+            fn visit_f64<E: serde::de::Error>(self, x: f64) -> std::result::Result<SwitchCost, E> {
+                Ok(SwitchCost::Kg(x))
+            }
+            fn visit_i64<E: serde::de::Error>(self, x: i64) -> std::result::Result<SwitchCost, E> {
+                Ok(SwitchCost::Kg(x as f64))
+            }
+            fn visit_u64<E: serde::de::Error>(self, x: u64) -> std::result::Result<SwitchCost, E> {
+                Ok(SwitchCost::Kg(x as f64))
+            }
+            fn visit_str<E: serde::de::Error>(self, x: &str) -> std::result::Result<SwitchCost, E> {
+                if x == "measured" {
+                    Ok(SwitchCost::Measured)
+                } else {
+                    Err(E::custom(format!(
+                        "\"{x}\": expected a cost in kg of fuel or \"measured\""
+                    )))
+                }
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
 /// `[optimize]`: the optimal-control problem (19) and the DP grids (Section 3.9).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -240,17 +299,18 @@ pub struct OptimizeSettings {
     /// The DP's states: `["soc"]` (the paper's didactic problem, eq. 19; default),
     /// `["soc", "engine"]` or `["soc", "engine", "gear"]` (Section 4.3, eq. 26).
     pub states: Vec<DpState>,
-    /// eq. 26's c1 [kg of fuel]: charged on every engine start and every stop (sets both
-    /// `engine_start_kg` and `engine_stop_kg`; give either c1 or those two).
-    pub c1_kg: Option<f64>,
-    /// Charged on every engine start [kg of fuel] (default 0).
-    pub engine_start_kg: Option<f64>,
-    /// Charged on every engine stop [kg of fuel] (default 0).
-    pub engine_stop_kg: Option<f64>,
+    /// eq. 26's c1 [kg of fuel, or "measured"]: charged on every engine start and every stop
+    /// (sets both `engine_start_kg` and `engine_stop_kg`; give either c1 or those two).
+    pub c1_kg: Option<SwitchCost>,
+    /// Charged on every engine start [kg of fuel, or "measured"] (default 0).
+    pub engine_start_kg: Option<SwitchCost>,
+    /// Charged on every engine stop [kg of fuel, or "measured"] (default 0).
+    pub engine_stop_kg: Option<SwitchCost>,
     /// soc one engine start draws from the battery [1] (default 0).
     pub engine_start_soc: f64,
-    /// eq. 26's c2 [kg of fuel]: charged on every gear change, min(|Δγ|, 1) (default 0).
-    pub c2_kg: f64,
+    /// eq. 26's c2 [kg of fuel, or "measured"]: charged on every gear change, min(|Δγ|, 1)
+    /// (default 0).
+    pub c2_kg: Option<SwitchCost>,
     /// The gears the DP may choose with `states` including `gear` (0 = neutral); default:
     /// neutral and every gear of f_ICE.
     pub gears: Option<Vec<u32>>,
@@ -267,12 +327,24 @@ impl OptimizeSettings {
     pub fn gear_state(&self) -> bool {
         self.states.contains(&DpState::Gear)
     }
-    /// (start, stop) costs [kg] from `c1_kg` or the separate keys.
-    pub fn start_stop_kg(&self) -> (f64, f64) {
+    /// (start, stop) costs from `c1_kg` or the separate keys (0 kg where none is given).
+    pub fn start_stop_kg(&self) -> (SwitchCost, SwitchCost) {
         match self.c1_kg {
             Some(c) => (c, c),
-            None => (self.engine_start_kg.unwrap_or(0.0), self.engine_stop_kg.unwrap_or(0.0)),
+            None => (
+                self.engine_start_kg.unwrap_or(SwitchCost::Kg(0.0)),
+                self.engine_stop_kg.unwrap_or(SwitchCost::Kg(0.0)),
+            ),
         }
+    }
+    /// The gear-change cost c2 (0 kg where none is given).
+    pub fn shift_kg(&self) -> SwitchCost {
+        self.c2_kg.unwrap_or(SwitchCost::Kg(0.0))
+    }
+    /// Whether any switching cost is to be measured through the model.
+    pub fn measures_switch_costs(&self) -> bool {
+        let (a, b) = self.start_stop_kg();
+        [a, b, self.shift_kg()].contains(&SwitchCost::Measured)
     }
 }
 
@@ -299,7 +371,7 @@ impl Default for OptimizeSettings {
             engine_start_kg: None,
             engine_stop_kg: None,
             engine_start_soc: 0.0,
-            c2_kg: 0.0,
+            c2_kg: None,
             gears: None,
             cost_storage: CostStorageSetting::F32,
         }
@@ -601,11 +673,11 @@ impl Study {
             ));
         }
         for (field, v) in [
-            ("optimize.c1_kg", o.c1_kg),
-            ("optimize.engine_start_kg", o.engine_start_kg),
-            ("optimize.engine_stop_kg", o.engine_stop_kg),
+            ("optimize.c1_kg", o.c1_kg.and_then(SwitchCost::kg)),
+            ("optimize.engine_start_kg", o.engine_start_kg.and_then(SwitchCost::kg)),
+            ("optimize.engine_stop_kg", o.engine_stop_kg.and_then(SwitchCost::kg)),
             ("optimize.engine_start_soc", Some(o.engine_start_soc)),
-            ("optimize.c2_kg", Some(o.c2_kg)),
+            ("optimize.c2_kg", o.c2_kg.and_then(SwitchCost::kg)),
         ] {
             if let Some(v) = v {
                 if !(v.is_finite() && v >= 0.0) {
@@ -627,7 +699,7 @@ impl Study {
                 "engine start/stop costs need the engine as a state: states = [\"soc\", \"engine\"]",
             ));
         }
-        if (o.c2_kg != 0.0 || o.gears.is_some()) && !o.gear_state() {
+        if (o.shift_kg() != SwitchCost::Kg(0.0) || o.gears.is_some()) && !o.gear_state() {
             return Err(self.err(
                 "optimize.states",
                 "c2_kg and gears need the gear as a state: states = [\"soc\", \"engine\", \"gear\"]",
@@ -762,13 +834,28 @@ mod tests {
         )
         .unwrap();
         assert!(s.optimize.engine_state() && s.optimize.gear_state());
-        assert_eq!(s.optimize.start_stop_kg(), (2e-4, 1e-4));
+        assert_eq!(s.optimize.start_stop_kg(), (SwitchCost::Kg(2e-4), SwitchCost::Kg(1e-4)));
+        assert_eq!(s.optimize.shift_kg(), SwitchCost::Kg(5e-5));
         assert_eq!(s.optimize.final_state, FinalState::Window);
         let c1 = with("[optimize]\nstates = [\"soc\", \"engine\"]\nc1_kg = 3e-4\n").unwrap();
-        assert_eq!(c1.optimize.start_stop_kg(), (3e-4, 3e-4));
+        assert_eq!(
+            c1.optimize.start_stop_kg(),
+            (SwitchCost::Kg(3e-4), SwitchCost::Kg(3e-4))
+        );
         let t = c1.effective_toml().unwrap();
         let back = Study::from_toml(&t, "eff.toml", Path::new(".")).unwrap();
         assert_eq!(back.optimize, c1.optimize);
+        // "measured" for any of them, and it survives the effective study
+        let m = with(
+            "[optimize]\nstates = [\"soc\", \"engine\", \"gear\"]\nengine_start_kg = \"measured\"\n\
+             engine_stop_kg = 0\nc2_kg = \"measured\"\n",
+        )
+        .unwrap();
+        assert_eq!(m.optimize.start_stop_kg(), (SwitchCost::Measured, SwitchCost::Kg(0.0)));
+        assert!(m.optimize.measures_switch_costs());
+        assert!(!c1.optimize.measures_switch_costs());
+        let back = Study::from_toml(&m.effective_toml().unwrap(), "eff.toml", Path::new(".")).unwrap();
+        assert_eq!(back.optimize, m.optimize);
         for (extra, field) in [
             (
                 "[optimize]\nfinal_state = \"window\"\nsoc_final_max = 0.5\n",
@@ -809,6 +896,10 @@ mod tests {
             (
                 "[optimize]\nstates = [\"soc\", \"engine\", \"gear\"]\ngears = [2, 1]\n",
                 "optimize.gears",
+            ),
+            (
+                "[optimize]\nstates = [\"soc\", \"engine\"]\nengine_start_kg = \"measure\"\n",
+                "engine_start_kg",
             ),
         ] {
             let e = with(extra).unwrap_err().to_string();

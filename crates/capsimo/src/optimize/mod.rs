@@ -8,9 +8,13 @@ pub mod charge;
 pub mod checks;
 pub mod multistate;
 mod replay;
+pub mod switching;
 pub mod variants;
 
-pub use replay::{replay_split, trace_from_run, SplitPlan, REPLAY_SOC_GAIN_N};
+pub use replay::{
+    replay_modal, replay_split, trace_from_run, ModalReplay, ModalReplaySettings, ReplayAcceptance, ReplayReport,
+    SplitPlan, REPLAY_SOC_GAIN_N,
+};
 
 use std::sync::Mutex;
 use std::time::Instant;

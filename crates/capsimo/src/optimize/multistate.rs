@@ -108,7 +108,9 @@ pub struct ModalSetup {
 
 impl ModalSetup {
     /// From the study's `[optimize]` table; `map_gears` are the gears f_ICE knows (the default
-    /// gear set is neutral and those). None when the study's only state is soc.
+    /// gear set is neutral and those). None when the study's only state is soc. A cost the study
+    /// gives as `"measured"` reads 0 here (what the grids and the memory need does not depend on
+    /// it); [`evaluate_multi_state_with`] resolves it from a measurement.
     pub fn from_settings(o: &crate::study::OptimizeSettings, map_gears: &[u32]) -> Option<Self> {
         if !o.engine_state() {
             return None;
@@ -125,14 +127,14 @@ impl ModalSetup {
         } else {
             GearChoice::FromTrace
         };
-        let (start_kg, stop_kg) = o.start_stop_kg();
+        let (start, stop) = o.start_stop_kg();
         Some(ModalSetup {
             dp: DpSetup::from_settings(o),
             gears,
             costs: SwitchCosts {
-                start_kg,
-                stop_kg,
-                shift_kg: o.c2_kg,
+                start_kg: start.kg().unwrap_or(0.0),
+                stop_kg: stop.kg().unwrap_or(0.0),
+                shift_kg: o.shift_kg().kg().unwrap_or(0.0),
                 start_soc: o.engine_start_soc,
             },
             storage: match o.cost_storage {
@@ -610,6 +612,17 @@ pub struct ModalOptimum {
     /// not reach); empty when there is nothing to say.
     #[serde(default)]
     pub notes: Vec<String>,
+    /// Whether the gear was a DP state (`gear` then is the plan's choice, which a replay
+    /// commands); false: the trace's gears.
+    #[serde(default)]
+    pub gears_optimised: bool,
+    /// The switching costs the criterion charged.
+    #[serde(default)]
+    pub costs: SwitchCosts,
+    /// Where a cost the study gave as `"measured"` came from: what one start, stop and shift cost
+    /// in the dynamic model, measured through the model at the speeds it names.
+    #[serde(default)]
+    pub measured_costs: Option<super::switching::SwitchMeasurement>,
 }
 
 /// The memory a multi-state solve of `stages` stages needs, before building anything.
@@ -729,11 +742,16 @@ pub fn optimize_modal(
         memory_policy: mem.policy,
         memory_working: modal_memory(n, setup).map_or(0, |m| m.working),
         notes,
+        gears_optimised: matches!(setup.gears, GearChoice::Optimize(_)),
+        costs: setup.costs,
+        measured_costs: None,
     })
 }
 
 /// The multi-state optimum the study's `[optimize]` table asks for (`states` with `engine`), or
-/// None when its only state is soc; `map_gears` are f_ICE's gears (the default gear set).
+/// None when its only state is soc; `map_gears` are f_ICE's gears (the default gear set). A cost
+/// the study gives as `"measured"` is refused here (no model to measure it on): see
+/// [`evaluate_multi_state_with`].
 pub fn evaluate_multi_state(
     stages: &[Stage],
     fuel: &dyn FuelMap,
@@ -741,8 +759,128 @@ pub fn evaluate_multi_state(
     o: &crate::study::OptimizeSettings,
     map_gears: &[u32],
 ) -> Result<Option<ModalOptimum>> {
+    evaluate_multi_state_with(stages, fuel, em, o, map_gears, None, None)
+}
+
+/// The switching costs of the study's `[optimize]` table, with each `"measured"` one taken from
+/// `measured` (what one switch costs in the dynamic model, [`super::switching`]): its fuel
+/// equivalent, the charge it draws valued at `kg_per_soc` (the study's charge-correction slope).
+/// Without a slope (a charge-depleting study) a start's charge becomes `start_soc` (the DP values
+/// it itself) and a stop's or shift's charge is not charged (said in the notes). A measured cost
+/// below zero is charged as 0 (said in the notes). Returns the costs and the notes.
+pub fn resolve_switch_costs(
+    o: &crate::study::OptimizeSettings,
+    measured: Option<&super::switching::SwitchMeasurement>,
+    kg_per_soc: Option<f64>,
+) -> Result<(SwitchCosts, Vec<String>)> {
+    use crate::study::SwitchCost;
+    let mut notes = Vec::new();
+    let (start, stop) = o.start_stop_kg();
+    let shift = o.shift_kg();
+    let field_start = if o.c1_kg.is_some() {
+        "optimize.c1_kg"
+    } else {
+        "optimize.engine_start_kg"
+    };
+    let field_stop = if o.c1_kg.is_some() {
+        "optimize.c1_kg"
+    } else {
+        "optimize.engine_stop_kg"
+    };
+    let need = |field: &str| -> Result<&super::switching::SwitchMeasurement> {
+        measured.ok_or_else(|| {
+            Error::config(
+                "study",
+                field,
+                "\"measured\" needs the switching costs measured through the configuration's dynamic model \
+                 (capsimo::optimize::switching::measure_switch_costs), and none was made here (maps from \
+                 elsewhere have no model to measure on): give the cost in kg of fuel",
+            )
+        })
+    };
+    let equivalent = |what: &str, c: &super::switching::MeanCost, notes: &mut Vec<String>| -> f64 {
+        let kg = match kg_per_soc {
+            Some(b) => super::switching::SwitchMeasurement::fuel_equivalent_kg(c, b),
+            None => {
+                if c.soc != 0.0 && what != "start" {
+                    notes.push(format!(
+                        "the measured {what} moves soc by {:+.3e}; without a charge-correction slope it is not charged",
+                        c.soc
+                    ));
+                }
+                c.fuel_kg
+            }
+        };
+        if kg < 0.0 {
+            notes.push(format!(
+                "the measured {what} costs {kg:.3e} kg (fuel {:.3e} kg, soc {:+.3e}): below zero, charged as 0",
+                c.fuel_kg, c.soc
+            ));
+            0.0
+        } else {
+            kg
+        }
+    };
+    let mut costs = SwitchCosts {
+        start_kg: 0.0,
+        stop_kg: 0.0,
+        shift_kg: 0.0,
+        start_soc: o.engine_start_soc,
+    };
+    match start {
+        SwitchCost::Kg(x) => costs.start_kg = x,
+        SwitchCost::Measured => {
+            let m = need(field_start)?;
+            costs.start_kg = equivalent("start", &m.start, &mut notes);
+            if kg_per_soc.is_none() {
+                costs.start_soc += (-m.start.soc).max(0.0);
+            }
+        }
+    }
+    match stop {
+        SwitchCost::Kg(x) => costs.stop_kg = x,
+        SwitchCost::Measured => {
+            let m = need(field_stop)?;
+            costs.stop_kg = equivalent("stop", &m.stop, &mut notes);
+        }
+    }
+    match shift {
+        SwitchCost::Kg(x) => costs.shift_kg = x,
+        SwitchCost::Measured => {
+            let m = need("optimize.c2_kg")?;
+            match &m.shift {
+                Some(c) => costs.shift_kg = equivalent("gear shift", c, &mut notes),
+                None => {
+                    return Err(Error::config(
+                        "study",
+                        "optimize.c2_kg",
+                        format!(
+                            "\"measured\": no gear shift could be measured on model '{}' ({}); give c2 in kg",
+                            m.model,
+                            m.notes.join("; ")
+                        ),
+                    ))
+                }
+            }
+        }
+    }
+    Ok((costs, notes))
+}
+
+/// As [`evaluate_multi_state`], with the costs the study gives as `"measured"` taken from
+/// `measured` ([`resolve_switch_costs`]); the measurement is kept in the optimum
+/// (`measured_costs`), its notes in the optimum's notes.
+pub fn evaluate_multi_state_with(
+    stages: &[Stage],
+    fuel: &dyn FuelMap,
+    em: &dyn SocMap,
+    o: &crate::study::OptimizeSettings,
+    map_gears: &[u32],
+    measured: Option<&super::switching::SwitchMeasurement>,
+    kg_per_soc: Option<f64>,
+) -> Result<Option<ModalOptimum>> {
     match ModalSetup::from_settings(o, map_gears) {
-        Some(setup) => {
+        Some(mut setup) => {
             if let GearChoice::Optimize(g) = &setup.gears {
                 if let Some(bad) = g.iter().find(|&&x| x != 0 && !map_gears.contains(&x)) {
                     return Err(Error::config(
@@ -752,7 +890,14 @@ pub fn evaluate_multi_state(
                     ));
                 }
             }
-            optimize_modal(stages, fuel, em, &setup).map(Some)
+            let (costs, notes) = resolve_switch_costs(o, measured, kg_per_soc)?;
+            setup.costs = costs;
+            let mut opt = optimize_modal(stages, fuel, em, &setup)?;
+            if o.measures_switch_costs() {
+                opt.measured_costs = measured.cloned();
+            }
+            opt.notes.extend(notes);
+            Ok(Some(opt))
         }
         None => Ok(None),
     }

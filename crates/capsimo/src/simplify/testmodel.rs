@@ -400,3 +400,344 @@ impl ModelFactory for ToyFactory {
         self.spec.clone()
     }
 }
+
+/// Parameters of [`StartToy`]: a parallel HEV whose engine start, stop and gear shift cost
+/// known amounts, for testing what is measured through the boundary (engine starts, the replay
+/// of a multi-state plan). Forces at the wheels [N], speeds [m/s].
+#[derive(Debug, Clone, PartialEq)]
+pub struct StartToyParams {
+    pub mass_kg: f64,
+    /// Road load c0 + c2·v² for v > 0 [N].
+    pub c0_n: f64,
+    pub c2_n_s2_m2: f64,
+    /// Total ratio (engine speed over wheel speed, ω = v·ratio / r_w) per gear.
+    pub ratios: Vec<f64>,
+    pub wheel_radius_m: f64,
+    /// Running engine: ṁ = a0·ω + a1·P_ICE for P_ICE = F_ICE·v ≥ 0 [kg/s] (a0 in kg/rad).
+    pub fuel_a0: f64,
+    pub fuel_a1: f64,
+    /// Largest engine force at the wheels [N].
+    pub ice_force_max_n: f64,
+    /// A start: cranking for `crank_s`, the engine giving no force while it burns
+    /// `start_fuel_kg` and the starter draws `starter_power_w` from the battery.
+    pub crank_s: f64,
+    pub start_fuel_kg: f64,
+    pub starter_power_w: f64,
+    /// A stop: the engine burns `stop_fuel_kg` over `stop_s` after it is switched off.
+    pub stop_s: f64,
+    pub stop_fuel_kg: f64,
+    /// A shift: the engine burns `shift_fuel_kg` beyond its running fuel over `shift_s`.
+    pub shift_s: f64,
+    pub shift_fuel_kg: f64,
+    /// Lossless battery and machine: d soc/dt = −(F_EM·v + P_starter) / E; |F_EM| unlimited.
+    pub battery_energy_j: f64,
+    /// Driver: the road load at the present speed plus a proportional pull toward the reference,
+    /// F_w = F_road(v) + m·kp·(v_ref − v): a first-order approach with time constant 1/kp, no
+    /// integrator tail (so that a settled run is at its equilibrium to within what the detector
+    /// lets through).
+    pub kp_per_s: f64,
+    /// Internal step [s]; crank, stop and shift times are multiples of it.
+    pub inner_step_s: f64,
+    pub soc_initial: f64,
+}
+
+impl Default for StartToyParams {
+    fn default() -> Self {
+        StartToyParams {
+            mass_kg: 1400.0,
+            c0_n: 120.0,
+            c2_n_s2_m2: 0.4,
+            ratios: vec![14.0, 8.5, 5.8, 4.4],
+            wheel_radius_m: 0.3,
+            fuel_a0: 2.0e-6,
+            fuel_a1: 7.0e-8,
+            ice_force_max_n: 4000.0,
+            crank_s: 0.5,
+            start_fuel_kg: 4.0e-4,
+            starter_power_w: 3000.0,
+            stop_s: 0.5,
+            stop_fuel_kg: 5.0e-5,
+            shift_s: 0.3,
+            shift_fuel_kg: 2.0e-5,
+            battery_energy_j: 3.6e6 * 1.5,
+            kp_per_s: 5.0,
+            inner_step_s: 0.01,
+            soc_initial: 0.5,
+        }
+    }
+}
+
+impl StartToyParams {
+    /// Road load at v [N].
+    pub fn road_n(&self, v: f64) -> f64 {
+        if v > 0.0 {
+            self.c0_n + self.c2_n_s2_m2 * v * v
+        } else {
+            0.0
+        }
+    }
+    /// Engine speed in gear g (1-based) at v [rad/s].
+    pub fn ice_speed(&self, gear: u32, v: f64) -> f64 {
+        let i = (gear.max(1) as usize - 1).min(self.ratios.len() - 1);
+        v.max(0.0) * self.ratios[i] / self.wheel_radius_m
+    }
+    /// Steady fuel flow of the running engine giving F at v in gear g [kg/s].
+    pub fn fuel(&self, gear: u32, v: f64, f_ice: f64) -> f64 {
+        self.fuel_a0 * self.ice_speed(gear, v) + self.fuel_a1 * (f_ice * v).max(0.0)
+    }
+    /// d soc/dt with the machine giving F_EM at v and the starter drawing `p_start` [1/s].
+    pub fn soc_dot(&self, v: f64, f_em: f64, p_start: f64) -> f64 {
+        -(f_em * v + p_start) / self.battery_energy_j
+    }
+    /// The own schedule: the highest gear whose engine speed stays above 100 rad/s, else first.
+    pub fn default_gear(&self, v: f64) -> u32 {
+        let mut g = 1;
+        for i in 0..self.ratios.len() {
+            if self.ice_speed(i as u32 + 1, v) >= 100.0 {
+                g = i as u32 + 1;
+            }
+        }
+        g
+    }
+}
+
+/// f_ICE of [`StartToy`], exactly (the quasi-static model of its running engine).
+impl crate::quasistatic::FuelMap for StartToyParams {
+    fn fuel_kg_s(&self, gear: u32, v_mps: f64, f_ice_n: f64) -> f64 {
+        if gear == 0 || gear as usize > self.ratios.len() || !(-1e-9..=self.ice_force_max_n).contains(&f_ice_n) {
+            return f64::NAN;
+        }
+        self.fuel(gear, v_mps, f_ice_n)
+    }
+    fn ice_force_limits_n(&self, gear: u32, _v_mps: f64) -> Option<(f64, f64)> {
+        (gear > 0 && gear as usize <= self.ratios.len()).then_some((0.0, self.ice_force_max_n))
+    }
+}
+
+/// f_EM of [`StartToy`], exactly (lossless; the machine's force limited to the engine's here
+/// so that the DP's control grid stays finite).
+impl crate::quasistatic::SocMap for StartToyParams {
+    fn soc_dot_per_s(&self, gear: u32, v_mps: f64, f_em_n: f64, _soc: f64) -> f64 {
+        if gear == 0 || f_em_n.abs() > self.ice_force_max_n {
+            return f64::NAN;
+        }
+        self.soc_dot(v_mps, f_em_n, 0.0)
+    }
+    fn em_force_limits_n(&self, gear: u32, _v_mps: f64, _soc: f64) -> Option<(f64, f64)> {
+        (gear > 0).then_some((-self.ice_force_max_n, self.ice_force_max_n))
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum StartEngine {
+    Off,
+    /// Cranking, seconds left.
+    Crank(f64),
+    Run,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct StartToyState {
+    t: f64,
+    v: f64,
+    f_act: f64,
+    soc: f64,
+    engine: StartEngine,
+    gear: u32,
+    /// Seconds left of a stop's and of a shift's extra fuel.
+    stop_left: f64,
+    shift_left: f64,
+    fuel: f64,
+    soc_dot: f64,
+}
+
+const START_INPUTS: [Role; 7] = [
+    Role::GearRequest,
+    Role::IceEnable,
+    Role::SplitCommandEnable,
+    Role::SplitEmForce,
+    Role::SocDisturbance,
+    Role::SpeedRef,
+    Role::SocInitial,
+];
+const START_OUTPUTS: [Role; 7] = [
+    Role::Gear,
+    Role::IceOn,
+    Role::Soc,
+    Role::SocDot,
+    Role::FuelFlow,
+    Role::WheelSpeed,
+    Role::WheelForce,
+];
+
+/// The model of [`StartToyParams`]. The engine runs only while it is enabled and the split is
+/// commanded (its own controller drives electrically); the machine gives whatever the engine does
+/// not, so the car's speed is the same whatever the engine does and a switch's cost is exactly the
+/// parameters' (see the tests of `optimize::switching`).
+pub struct StartToy {
+    p: StartToyParams,
+    signals: Vec<SignalInfo>,
+    inputs: [f64; START_INPUTS.len()],
+    s: StartToyState,
+}
+
+impl StartToy {
+    pub fn new(p: StartToyParams) -> Self {
+        let start = [0.0, 1.0, 0.0, 0.0, 0.0, 0.0, p.soc_initial];
+        let mut signals = Vec::new();
+        for (r, s0) in START_INPUTS.iter().zip(start) {
+            let c = if *r == Role::SocInitial {
+                Causality::Parameter
+            } else {
+                Causality::Input
+            };
+            signals.push(SignalInfo::new(r.key(), c, "", r.describe()).with_start(s0));
+        }
+        for r in START_OUTPUTS {
+            signals.push(SignalInfo::new(r.key(), Causality::Output, "", r.describe()));
+        }
+        let s = StartToyState {
+            t: 0.0,
+            v: 0.0,
+            f_act: 0.0,
+            soc: p.soc_initial,
+            engine: StartEngine::Off,
+            gear: 1,
+            stop_left: 0.0,
+            shift_left: 0.0,
+            fuel: 0.0,
+            soc_dot: 0.0,
+        };
+        StartToy {
+            p,
+            signals,
+            inputs: start,
+            s,
+        }
+    }
+
+    /// The spec binding every role the model has to the signal of the same name.
+    pub fn spec() -> InterfaceSpec {
+        let all: Vec<Role> = START_INPUTS.iter().chain(START_OUTPUTS.iter()).copied().collect();
+        InterfaceSpec::identity(&all)
+    }
+
+    fn inner(&mut self, h: f64) {
+        let p = &self.p;
+        let [gear_req, ice_en, split_en, split_f, nu, v_ref, _] = self.inputs;
+        let v = self.s.v;
+        let gear = if gear_req >= 0.5 {
+            (gear_req.round() as u32).clamp(1, p.ratios.len() as u32)
+        } else {
+            p.default_gear(v)
+        };
+        if gear != self.s.gear {
+            self.s.gear = gear;
+            if self.s.engine == StartEngine::Run {
+                self.s.shift_left = p.shift_s;
+            }
+        }
+        let want = ice_en >= 0.5 && split_en >= 0.5;
+        self.s.engine = match (self.s.engine, want) {
+            // `Crank(left)`: this step cranks, `left` seconds of cranking follow it
+            (StartEngine::Off, true) => StartEngine::Crank(p.crank_s - h),
+            (StartEngine::Crank(left), true) => {
+                if left <= 1e-12 {
+                    StartEngine::Run
+                } else {
+                    StartEngine::Crank(left - h)
+                }
+            }
+            (StartEngine::Run, true) => StartEngine::Run,
+            (StartEngine::Run, false) => {
+                self.s.stop_left = p.stop_s;
+                StartEngine::Off
+            }
+            (_, false) => StartEngine::Off,
+        };
+        // the driver, no limits: the machine gives whatever the engine does not
+        let f_w = p.road_n(v) + p.mass_kg * p.kp_per_s * (v_ref - v);
+        self.s.f_act = f_w;
+        let (_f_ice, f_em, p_start, mut fuel) = match self.s.engine {
+            StartEngine::Run => {
+                let fi = (f_w - split_f).clamp(0.0, p.ice_force_max_n);
+                (fi, f_w - fi, 0.0, p.fuel(gear, v, fi))
+            }
+            StartEngine::Crank(_) => (0.0, f_w, p.starter_power_w, p.start_fuel_kg / p.crank_s),
+            StartEngine::Off => (0.0, f_w, 0.0, 0.0),
+        };
+        if self.s.stop_left > 1e-12 {
+            fuel += p.stop_fuel_kg / p.stop_s;
+            self.s.stop_left -= h;
+        }
+        if self.s.shift_left > 1e-12 {
+            fuel += p.shift_fuel_kg / p.shift_s;
+            self.s.shift_left -= h;
+        }
+        self.s.fuel = fuel;
+        self.s.soc_dot = p.soc_dot(v, f_em, p_start);
+        self.s.soc += (self.s.soc_dot + nu) * h;
+        let a = (f_w - p.road_n(v)) / p.mass_kg;
+        self.s.v = (v + a * h).max(0.0);
+        self.s.t += h;
+    }
+}
+
+impl DynamicModel for StartToy {
+    fn identity(&self) -> ModelIdentity {
+        ModelIdentity {
+            name: "toy:start".to_string(),
+            fingerprint: format!("{:?}", self.p),
+        }
+    }
+    fn signals(&self) -> &[SignalInfo] {
+        &self.signals
+    }
+    fn reset(&mut self) -> ModelResult<()> {
+        *self = StartToy::new(self.p.clone());
+        Ok(())
+    }
+    fn set(&mut self, signal: usize, value: f64) -> ModelResult<()> {
+        if signal >= START_INPUTS.len() {
+            return Err(ModelError::new(format!("signal {signal} is not an input")));
+        }
+        self.inputs[signal] = value;
+        if START_INPUTS[signal] == Role::SocInitial {
+            self.s.soc = value;
+        }
+        Ok(())
+    }
+    fn get(&self, signal: usize) -> ModelResult<f64> {
+        if signal < START_INPUTS.len() {
+            return Ok(self.inputs[signal]);
+        }
+        let s = &self.s;
+        Ok(match START_OUTPUTS.get(signal - START_INPUTS.len()) {
+            Some(Role::Gear) => f64::from(s.gear),
+            Some(Role::IceOn) => f64::from(u8::from(s.engine == StartEngine::Run)),
+            Some(Role::Soc) => s.soc,
+            Some(Role::SocDot) => s.soc_dot,
+            Some(Role::FuelFlow) => s.fuel,
+            Some(Role::WheelSpeed) => s.v,
+            Some(Role::WheelForce) => s.f_act,
+            _ => return Err(ModelError::new(format!("no signal {signal}"))),
+        })
+    }
+    fn step(&mut self, dt_s: f64) -> ModelResult<()> {
+        if !(dt_s > 0.0 && dt_s.is_finite()) {
+            return Err(ModelError::new(format!("bad step {dt_s}")));
+        }
+        let n = (dt_s / self.p.inner_step_s).round().max(1.0) as usize;
+        let h = dt_s / n as f64;
+        for _ in 0..n {
+            self.inner(h);
+        }
+        Ok(())
+    }
+    fn time(&self) -> f64 {
+        self.s.t
+    }
+    fn default_spec(&self) -> Option<InterfaceSpec> {
+        Some(StartToy::spec())
+    }
+}
