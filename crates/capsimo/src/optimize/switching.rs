@@ -235,6 +235,13 @@ fn command(m: &mut BoundModel, h: Hold) -> Result<()> {
     Ok(())
 }
 
+/// The model's own split, the engine enabled or held off.
+fn own_control(m: &mut BoundModel, engine: bool) -> Result<()> {
+    m.set(Role::IceEnable, if engine { 1.0 } else { 0.0 })?;
+    m.set(Role::SplitCommandEnable, 0.0)?;
+    m.set(Role::SplitEmForce, 0.0)
+}
+
 fn observe(m: &BoundModel, has_soc_dot: bool) -> Result<[f64; 4]> {
     Ok([
         m.get(Role::FuelFlow)?,
@@ -265,7 +272,10 @@ fn run(
     if has_gear_req {
         m.set(Role::GearRequest, 0.0)?;
     }
-    command(m, Hold { gear: None, ..pre })?;
+    // The ramp under the model's own controller (engine enabled as the hold has it): a split
+    // commanded from standstill may leave the car standing (an engine asked for force before it
+    // can run, the machine asked for none).
+    own_control(m, pre.engine_on)?;
     let cap = (setup.cap_s / dt).ceil().max(1.0) as usize;
     let ramp_steps = ((v / RAMP_MPS2) / dt).ceil() as usize;
     let hold_soc = |m: &mut BoundModel| -> Result<bool> {
@@ -299,6 +309,7 @@ fn run(
         m.step(dt)?;
     }
     m.set(Role::SpeedRef, v)?;
+    command(m, Hold { gear: None, ..pre })?;
     let gear_now = if m.has(Role::Gear) {
         m.get(Role::Gear)?.round().max(0.0) as u32
     } else {
@@ -365,8 +376,8 @@ fn run(
 /// Rounds of aligning the two runs' settling times before a measurement is given up.
 const MAX_ALIGN_ROUNDS: usize = 8;
 
-/// The gear the model's own schedule is in when a ramp to `v` with the engine on reaches it
-/// (0 where the model reports no gear).
+/// The gear the model's own schedule is in when a ramp to `v` under its own controller reaches
+/// it (0 where the model reports no gear).
 fn plateau_gear(m: &mut BoundModel, setup: &SwitchMeasureSetup, v: f64) -> Result<u32> {
     let dt = setup.comm_step_s;
     m.reset()?;
@@ -374,13 +385,7 @@ fn plateau_gear(m: &mut BoundModel, setup: &SwitchMeasureSetup, v: f64) -> Resul
     if m.has(Role::GearRequest) {
         m.set(Role::GearRequest, 0.0)?;
     }
-    command(
-        m,
-        Hold {
-            engine_on: true,
-            gear: None,
-        },
-    )?;
+    own_control(m, true)?;
     let ramp_steps = ((v / RAMP_MPS2) / dt).ceil() as usize;
     for k in 1..=ramp_steps {
         m.set(Role::SpeedRef, (RAMP_MPS2 * k as f64 * dt).min(v))?;
