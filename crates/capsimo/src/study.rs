@@ -899,7 +899,8 @@ mod tests {
             ),
             (
                 "[optimize]\nstates = [\"soc\", \"engine\"]\nengine_start_kg = \"measure\"\n",
-                "engine_start_kg",
+                // toml names the value and its line, not the key
+                "expected a cost in kg of fuel or \"measured\"",
             ),
         ] {
             let e = with(extra).unwrap_err().to_string();
