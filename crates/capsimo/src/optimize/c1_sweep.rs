@@ -9,7 +9,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::charge::ChargeCorrection;
-use super::multistate::{evaluate_multi_state, ModalOptimum};
+use super::multistate::{evaluate_multi_state_with, ModalOptimum};
 use crate::error::{Error, Result};
 use crate::quasistatic::{l_per_100km, FuelMap, SocMap, Stage};
 use crate::study::{DpState, OptimizeSettings};
@@ -106,6 +106,16 @@ pub fn check_sweep_values(values: &[f64], field: &str) -> Result<()> {
     }
 }
 
+/// What the sweep takes from the study's evaluation besides the problem: the switching costs
+/// measured through the model (for the other costs the study gives as `"measured"`), the
+/// charge-correction slope that values a switch's charge, and the correction of its figures.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SweepInputs<'a> {
+    pub measured: Option<&'a super::switching::SwitchMeasurement>,
+    pub kg_per_soc: Option<f64>,
+    pub correction: Option<&'a ChargeCorrection>,
+}
+
 /// The multi-state optimum for each c1 of `c1_kg`, the engine a state (added when the study's
 /// `states` lack it), start and stop both charged c1, everything else as in `o`. Solved one
 /// after the other (each DP is parallel inside), so the memory of one solve is what it needs.
@@ -116,8 +126,9 @@ pub fn sweep_engine_start_cost(
     o: &OptimizeSettings,
     map_gears: &[u32],
     c1_kg: &[f64],
-    correction: Option<&ChargeCorrection>,
+    inputs: &SweepInputs<'_>,
 ) -> Result<Vec<SwitchingSweepPoint>> {
+    let correction = inputs.correction;
     check_sweep_values(c1_kg, "optimize.c1_sweep_kg")?;
     let distance_m: f64 = stages.iter().map(|s| s.v_mps.max(0.0) * s.dt_s).sum();
     let mut out = Vec::with_capacity(c1_kg.len());
@@ -128,13 +139,14 @@ pub fn sweep_engine_start_cost(
         }
         let s = OptimizeSettings {
             states,
-            c1_kg: Some(c1),
+            c1_kg: Some(crate::study::SwitchCost::Kg(c1)),
             engine_start_kg: None,
             engine_stop_kg: None,
             ..o.clone()
         };
-        let m: ModalOptimum = evaluate_multi_state(stages, fuel, em, &s, map_gears)?
-            .ok_or_else(|| Error::Internal("the sweep's settings lost the engine state".into()))?;
+        let m: ModalOptimum =
+            evaluate_multi_state_with(stages, fuel, em, &s, map_gears, inputs.measured, inputs.kg_per_soc)?
+                .ok_or_else(|| Error::Internal("the sweep's settings lost the engine state".into()))?;
         let soc_final = m.run.soc_final();
         out.push(SwitchingSweepPoint {
             c1_kg: c1,
@@ -267,7 +279,7 @@ mod tests {
             ..OptimizeSettings::default()
         };
         let c1 = [0.0, 2e-5, 1e-4, 5e-4, 1.0];
-        let pts = sweep_engine_start_cost(&st, &fuel, &batt, &o, &[1], &c1, None).unwrap();
+        let pts = sweep_engine_start_cost(&st, &fuel, &batt, &o, &[1], &c1, &SweepInputs::default()).unwrap();
         assert_eq!(pts.len(), c1.len());
         let switches = |p: &SwitchingSweepPoint| p.starts + p.stops;
         let counts: Vec<usize> = pts.iter().map(switches).collect();

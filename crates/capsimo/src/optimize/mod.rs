@@ -4,15 +4,19 @@
 //! final soc), plus the rule-based reference, grid-convergence sweeps and the
 //! conventional car's replay, all on the same stages.
 
+pub mod c1_sweep;
 pub mod charge;
 pub mod checks;
 pub mod multistate;
 pub mod problem;
 mod replay;
-pub mod c1_sweep;
+pub mod switching;
 pub mod variants;
 
-pub use replay::{replay_split, trace_from_run, SplitPlan, REPLAY_SOC_GAIN_N};
+pub use replay::{
+    replay_modal, replay_split, trace_from_run, ModalReplay, ModalReplaySettings, ReplayAcceptance, ReplayReport,
+    SplitPlan, REPLAY_SOC_GAIN_N,
+};
 
 use std::sync::Mutex;
 use std::time::Instant;

@@ -177,6 +177,41 @@ pub fn figures_of(study: &Study, e: &Evaluated) -> Vec<FuelFigure> {
         f.notes.extend(m.notes.iter().cloned());
         out.push(f);
     }
+    if let Some(r) = &e.modal_replay {
+        let rep = &r.report;
+        let mut f = figure(
+            study,
+            c,
+            "multi-state optimum replayed in the dynamic model",
+            "dynamic",
+            rep.fuel_kg,
+            rep.distance_m,
+            Some(rep.soc_final),
+            r.run.soc.as_ref().map(|s| (r.run.time_s.as_slice(), s.as_slice())),
+        );
+        let x = &rep.soc_excursion;
+        f.notes.push(format!(
+            "follows the plan's engine state{}: speed error RMS {:.2} km/h (worst deficit {:.2} km/h at {:.0} s), \
+             soc in [{:.4}, {:.4}], split handed back to the model for {:.1} s in {} spell(s) (lagging > 2 km/h), \
+             {} of {} planned engine starts made",
+            if rep.gears_commanded { " and gears" } else { "" },
+            rep.speed_error_rms_kmh,
+            rep.worst_speed_deficit_kmh,
+            rep.worst_speed_deficit_t_s,
+            x.soc_min,
+            x.soc_max,
+            rep.handed_back_s,
+            rep.handed_back_count,
+            rep.replayed_starts.map(|n| n.to_string()).unwrap_or_else(|| "?".into()),
+            rep.planned_starts
+        ));
+        if let Some(p) = rep.corrected_vs_plan_percent {
+            f.notes
+                .push(format!("charge-corrected fuel {p:+.2} % against the DP's criterion"));
+        }
+        f.notes.extend(rep.notes.iter().cloned());
+        out.push(f);
+    }
     if let Some(r) = &e.replay {
         let soc_f = r.soc.as_ref().and_then(|s| s.last().copied());
         let mut f = figure(
@@ -492,6 +527,16 @@ pub fn build_results(
             obj.insert("engine_use".into(), to_json(h.engine_use)?);
             if let Some(m) = &h.multi_state {
                 obj.insert("multi_state".into(), to_json(m)?);
+            }
+            if let Some(r) = &e.modal_replay {
+                let o = &study.optimize;
+                obj.insert(
+                    "multi_state_replay".into(),
+                    serde_json::json!({
+                        "report": to_json(&r.report)?,
+                        "acceptance": to_json(r.report.acceptance(o.soc_min, o.soc_max))?,
+                    }),
+                );
             }
             if !h.switching_sweep.is_empty() {
                 obj.insert("switching_sweep".into(), to_json(&h.switching_sweep)?);

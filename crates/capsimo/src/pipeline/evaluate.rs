@@ -7,8 +7,8 @@ use crate::error::{Error, Result};
 use crate::map::{names, MapSet, QuasiStaticMap};
 use crate::model::Powertrain;
 use crate::optimize::{
-    convergence, evaluate_conventional, evaluate_hybrid, multistate, optimize_parallel, ConvergencePoint, DpSetup,
-    FinalSoc, HybridEvaluation, SplitPlan,
+    convergence, evaluate_conventional, evaluate_hybrid, multistate, optimize_parallel, replay_split, switching,
+    ConvergencePoint, DpSetup, FinalSoc, HybridEvaluation, SplitPlan,
 };
 use crate::quasistatic::{drain_unknown, EmMap, IceMap, Run, Stage, Trace};
 use crate::sim::CycleRun;
@@ -38,6 +38,9 @@ pub struct Evaluated {
     pub hybrid: Option<HybridEvaluation>,
     pub clamped_stages: usize,
     pub replay: Option<CycleRun>,
+    /// The multi-state optimum replayed in the dynamic model following its engine plan
+    /// (and gears), with its report (issue 12 item 5).
+    pub modal_replay: Option<crate::optimize::ModalReplay>,
     /// The quasi-static optimum forced to end at the replay's final soc [l/100 km],
     /// so that the replay can be compared at equal battery energy; or why it cannot be.
     pub predicted_at_replay_soc: Option<std::result::Result<f64, String>>,
@@ -48,9 +51,16 @@ pub struct Evaluated {
     pub launch_speeds: Vec<(u32, Option<f64>)>,
 }
 
-/// Replays an optimal split in a configuration's dynamic model: (config name,
-/// the plan) → the recorded run; `Ok(None)` when the configuration has no dynamic model.
-pub type Replayer<'a> = &'a dyn Fn(&str, &SplitPlan<'_>) -> Result<Option<CycleRun>>;
+/// The configurations' dynamic models, for what the evaluation does in them (replay the
+/// optima, measure what a switch costs): `model(name)` gives a fresh bound model of a
+/// configuration, `Ok(None)` when it has none; `cycle` is the study's cycle.
+pub struct Dynamic<'a> {
+    pub model: &'a dyn Fn(&str) -> Result<Option<crate::model::BoundModel>>,
+    pub cycle: &'a crate::cycle::DriveCycle,
+}
+
+/// How the evaluation reaches the dynamic models (`None`: maps and traces only).
+pub type Replayer<'a> = &'a Dynamic<'a>;
 
 /// f_ICE as the optimizer reads it: the launch rule on for maps capsimo made,
 /// as the study says for maps from elsewhere.
@@ -151,6 +161,7 @@ fn evaluate_one(
                 hybrid: None,
                 clamped_stages: clamped,
                 replay: None,
+                modal_replay: None,
                 predicted_at_replay_soc: None,
                 drain_unknown_stages: 0,
                 launch_speeds,
@@ -161,8 +172,35 @@ fn evaluate_one(
             observer.event(&Event::Optimising { configuration: &p.name });
             let mut h = evaluate_hybrid(&p.trace, &ice, &em, &setup, dt, true, study.optimize.battery_energy_kwh)?;
             let gears: Vec<u32> = ice_q.map.axes()[0].values().iter().map(|&g| g as u32).collect();
-            h.multi_state = multistate::evaluate_multi_state(&h.stages, &ice, &em, &study.optimize, &gears)?;
+            let model_of = |d: &Dynamic<'_>| (d.model)(&p.name);
+            // What one start, stop and shift cost in the dynamic model, when the study says "measured".
+            let measured = match replay {
+                Some(d) if study.optimize.measures_switch_costs() => match model_of(d)? {
+                    Some(mut m) => {
+                        let speeds = switching::measurement_speeds(d.cycle, study.simplify.speed_step_mps)?;
+                        let setup = switching::SwitchMeasureSetup::from_study(study, &gears);
+                        Some(switching::measure_switch_costs(&mut m, &speeds, &setup)?)
+                    }
+                    None => None,
+                },
+                _ => None,
+            };
+            let kg_per_soc = h.charge.kg_per_soc;
+            h.multi_state = multistate::evaluate_multi_state_with(
+                &h.stages,
+                &ice,
+                &em,
+                &study.optimize,
+                &gears,
+                measured.as_ref(),
+                kg_per_soc,
+            )?;
             if let Some(c1) = &study.optimize.c1_sweep_kg {
+                let sweep = crate::optimize::c1_sweep::SweepInputs {
+                    measured: measured.as_ref(),
+                    kg_per_soc,
+                    correction: Some(&h.charge),
+                };
                 h.switching_sweep = crate::optimize::c1_sweep::sweep_engine_start_cost(
                     &h.stages,
                     &ice,
@@ -170,7 +208,7 @@ fn evaluate_one(
                     &study.optimize,
                     &gears,
                     c1,
-                    Some(&h.charge),
+                    &sweep,
                 )?;
             }
             if let Some(m) = &h.multi_state {
@@ -181,21 +219,50 @@ fn evaluate_one(
                 });
             }
             let replayed = match replay {
-                Some(f) => {
-                    observer.event(&Event::Replaying { configuration: &p.name });
-                    let fe: Vec<f64> = h.optimum.run.split.iter().map(|s| s.f_em_n).collect();
-                    let fi: Vec<f64> = h.optimum.run.split.iter().map(|s| s.f_ice_n).collect();
-                    f(
-                        &p.name,
-                        &SplitPlan {
+                Some(d) => match model_of(d)? {
+                    Some(mut m) => {
+                        observer.event(&Event::Replaying { configuration: &p.name });
+                        let fe: Vec<f64> = h.optimum.run.split.iter().map(|s| s.f_em_n).collect();
+                        let fi: Vec<f64> = h.optimum.run.split.iter().map(|s| s.f_ice_n).collect();
+                        let plan = SplitPlan {
                             stages: &h.stages,
                             f_em_n: &fe,
                             f_ice_n: &fi,
                             soc: &h.optimum.run.soc,
-                        },
-                    )?
-                }
+                        };
+                        let o = &study.optimize;
+                        Some(replay_split(
+                            &mut m,
+                            d.cycle,
+                            &plan,
+                            o.soc_initial,
+                            study.simplify.comm_step_s,
+                        )?)
+                    }
+                    None => None,
+                },
                 None => None,
+            };
+            let modal_replay = match (replay, &h.multi_state) {
+                (Some(d), Some(ms)) => match model_of(d)? {
+                    Some(mut m) => {
+                        observer.event(&Event::Replaying { configuration: &p.name });
+                        let o = &study.optimize;
+                        let settings = crate::optimize::ModalReplaySettings {
+                            soc_initial: o.soc_initial,
+                            soc_target: o.soc_final,
+                            soc_min: o.soc_min,
+                            soc_max: o.soc_max,
+                            comm_step_s: study.simplify.comm_step_s,
+                            charge: Some(h.charge.clone()),
+                        };
+                        Some(crate::optimize::replay_modal(
+                            &mut m, d.cycle, &h.stages, ms, &settings,
+                        )?)
+                    }
+                    None => None,
+                },
+                _ => None,
             };
             // The optimum forced to end where the replay ended, when that lies in the window.
             let predicted_at_replay_soc = replayed
@@ -236,6 +303,7 @@ fn evaluate_one(
                 hybrid: Some(h),
                 clamped_stages: 0,
                 replay: replayed,
+                modal_replay,
                 prepared: p,
                 drain_unknown_stages,
                 launch_speeds,

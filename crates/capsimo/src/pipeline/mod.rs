@@ -25,8 +25,8 @@ use std::path::{Path, PathBuf};
 
 pub use build::{against_the_paper, build_results, figure, figures_of, headline_of, Headline, HeadlineBasis, SocTrace};
 pub use evaluate::{
-    convergence_sweep, em_map, evaluate_all, ice_map, prepare_from_files, ConvergenceSweep, Evaluated, Prepared,
-    Replayer,
+    convergence_sweep, em_map, evaluate_all, ice_map, prepare_from_files, ConvergenceSweep, Dynamic, Evaluated,
+    Prepared, Replayer,
 };
 
 use crate::cycle::{DriveCycle, SpeedUnit};
@@ -35,7 +35,7 @@ use crate::estimate::{measure_model_rate, ConfigPlan, Plan, Source, StudyEstimat
 use crate::map::{write_csv, write_json, write_mat, write_npz, MapSet};
 use crate::model::{check_soc_window, BoundModel, ModelFactory, Powertrain};
 use crate::optimize::multistate::ModalOptimum;
-use crate::optimize::{replay_split, trace_from_run, SplitPlan};
+use crate::optimize::trace_from_run;
 use crate::sim::{run_cycle, CycleRun, CycleRunOptions};
 use crate::simplify::{generate, Job, Observer, SimplifyOutcome, SimplifyReport};
 use crate::study::{Configuration, Study};
@@ -396,14 +396,15 @@ pub fn run_study(
         simplified.push(c.name.clone());
         factories.push((c.name.clone(), factory));
     }
-    let comm = study.simplify.comm_step_s;
-    let soc0 = study.optimize.soc_initial;
-    let replay = |name: &str, plan: &SplitPlan<'_>| -> Result<Option<CycleRun>> {
-        let Some((_, f)) = factories.iter().find(|(n, _)| n == name) else {
-            return Ok(None);
-        };
-        let mut m = new_bound(f.as_ref(), name)?;
-        Ok(Some(replay_split(&mut m, &cycle, plan, soc0, comm)?))
+    let model = |name: &str| -> Result<Option<crate::model::BoundModel>> {
+        match factories.iter().find(|(n, _)| n == name) {
+            Some((_, f)) => new_bound(f.as_ref(), name).map(Some),
+            None => Ok(None),
+        }
+    };
+    let replay = Dynamic {
+        model: &model,
+        cycle: &cycle,
     };
     let has_models = !factories.is_empty();
     let evaluated = evaluate_all(study, prepared, if has_models { Some(&replay) } else { None }, observer)?;
