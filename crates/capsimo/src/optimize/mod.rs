@@ -69,8 +69,10 @@ struct Kernel<'p, 'a> {
     rates: Option<SocGridRates>,
     /// The grid `rates` was made for (a fill on another grid goes point by point).
     grid: RegularGrid,
-    /// Per-breakpoint rates of the stage being filled (stages are filled one at a time).
-    scratch: Mutex<Vec<f64>>,
+    /// Per-breakpoint rates of the stage last filled (stages are filled one at a time) and that
+    /// stage (`usize::MAX`: none): the stage's slice of f_EM, which `fill_at` reads for the
+    /// boundary-line search of the same stage instead of evaluating f_EM point by point.
+    scratch: Mutex<(usize, Vec<f64>)>,
 }
 
 impl<'p, 'a> Kernel<'p, 'a> {
@@ -82,7 +84,7 @@ impl<'p, 'a> Kernel<'p, 'a> {
             nu,
             rates: SocGridRates::new(p.em_map(), &socs),
             grid: *grid,
-            scratch: Mutex::new(Vec::new()),
+            scratch: Mutex::new((usize::MAX, Vec::new())),
         }
     }
 }
@@ -113,7 +115,9 @@ impl Problem1d for Kernel<'_, '_> {
         {
             // A poisoned lock only means an earlier fill panicked; the scratch is rewritten anyway.
             let mut scratch = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
-            rates.fill_stage(em, &s, u, nu, s.dt_s, f64::INFINITY, &mut scratch, dx);
+            let (stage, levels) = &mut *scratch;
+            rates.fill_stage(em, &s, u, nu, s.dt_s, f64::INFINITY, levels, dx);
+            *stage = if s.gear == 0 { usize::MAX } else { k };
             return Ok(());
         }
         dx.par_chunks_mut(nu).enumerate().for_each(|(i, row)| {
@@ -131,10 +135,16 @@ impl Problem1d for Kernel<'_, '_> {
         cost[fk.len()..].fill(f64::INFINITY);
         let u = self.p.controls_n(k);
         let s = self.p.stages[k];
+        dx[u.len()..].fill(f64::INFINITY);
+        if let Some(rates) = self.rates.as_ref() {
+            let scratch = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
+            if scratch.0 == k && rates.row_at(self.p.em_map(), &s, u, s.dt_s, &scratch.1, x, dx) {
+                return Ok(());
+            }
+        }
         for (d, &f) in dx.iter_mut().zip(u) {
             *d = s.dt_s * soc_rate_per_s(self.p.em_map(), &s, f, x);
         }
-        dx[u.len()..].fill(f64::INFINITY);
         Ok(())
     }
 }
@@ -401,14 +411,25 @@ pub fn optimize_parallel(stages: &[Stage], fuel: &dyn FuelMap, em: &dyn SocMap, 
 /// so that the run ends at soc_f, otherwise it stays at that end and the walk
 /// goes on. A target no stage can reach is an error naming (19e).
 pub fn land_exactly(p: &ParallelProblem<'_>, soc0: f64, soc_f: f64, f_em_n: &mut [f64]) -> Result<()> {
-    let end = |f: &[f64]| -> f64 {
-        let mut soc = soc0;
-        for (k, &u) in f.iter().enumerate() {
+    // soc at the start of each stage under the DP's forces: the walk changes stage k and the
+    // stages after it only, so a trial runs from prefix[k] on (the same operations as a run
+    // from soc0, so the same bits, at a fraction of the work: the bisection below tries ~100
+    // forces per stage).
+    let mut prefix = Vec::with_capacity(f_em_n.len() + 1);
+    let mut soc = soc0;
+    for (k, &u) in f_em_n.iter().enumerate() {
+        prefix.push(soc);
+        soc = p.soc_next(k, soc, u);
+    }
+    prefix.push(soc);
+    let end_from = |from: usize, f: &[f64]| -> f64 {
+        let mut soc = prefix[from];
+        for (k, &u) in f.iter().enumerate().skip(from) {
             soc = p.soc_next(k, soc, u);
         }
         soc
     };
-    let start = end(f_em_n);
+    let start = prefix[f_em_n.len()];
     if (start - soc_f).abs() <= 1e-12 {
         return Ok(());
     }
@@ -428,7 +449,7 @@ pub fn land_exactly(p: &ParallelProblem<'_>, soc0: f64, soc_f: f64, f_em_n: &mut
         let limit = if want_more { u[u.len() - 1] } else { u[0] };
         let keep = trial[k];
         trial[k] = limit;
-        let el = end(&trial);
+        let el = end_from(k, &trial);
         if !(el.is_finite() && fuel_ok(k, limit)) {
             trial[k] = keep;
             continue;
@@ -441,7 +462,7 @@ pub fn land_exactly(p: &ParallelProblem<'_>, soc0: f64, soc_f: f64, f_em_n: &mut
         for _ in 0..100 {
             let m = 0.5 * (a + b);
             trial[k] = m;
-            let e = end(&trial);
+            let e = end_from(k, &trial);
             // Non-finite ends (outside f_EM) count as "too far" towards `limit`'s side.
             let go_up = if e.is_finite() { e > soc_f } else { !want_more };
             if go_up {
@@ -451,7 +472,7 @@ pub fn land_exactly(p: &ParallelProblem<'_>, soc0: f64, soc_f: f64, f_em_n: &mut
             }
         }
         trial[k] = 0.5 * (a + b);
-        if end(&trial).is_finite() {
+        if end_from(k, &trial).is_finite() {
             f_em_n.copy_from_slice(&trial);
             return Ok(());
         }

@@ -37,7 +37,6 @@
 //! re-planned in second gear keeps 235 N too much (about 12 % of F_w there), zero at constant
 //! speed. A black-box model does not give J_s; GUIDE.md "Multi-state DP" says so.
 
-use std::cell::RefCell;
 use std::time::Instant;
 
 use capsimo_dp::{
@@ -165,11 +164,11 @@ pub struct ModalProblem<'a> {
     soc_max: f64,
     rates: Option<SocGridRates>,
     grid: RegularGrid,
-}
-
-thread_local! {
-    /// Per-breakpoint rates of the stage being filled (one buffer per rayon worker, reused).
-    static SCRATCH: RefCell<Vec<f64>> = const { RefCell::new(Vec::new()) };
+    /// Per mode: the per-breakpoint rates of the stage last filled in that mode and that stage
+    /// (`usize::MAX`: none), the stage's slice of f_EM that `fill_at` reads for the boundary-line
+    /// search instead of evaluating f_EM point by point. One lock per mode: a mode's fill and
+    /// its boundary search run one after the other, so the locks are never contended.
+    slices: Vec<std::sync::Mutex<(usize, Vec<f64>)>>,
 }
 
 impl<'a> ModalProblem<'a> {
@@ -268,6 +267,9 @@ impl<'a> ModalProblem<'a> {
             }
         }
         Ok(ModalProblem {
+            slices: (0..modes)
+                .map(|_| std::sync::Mutex::new((usize::MAX, Vec::new())))
+                .collect(),
             rates: SocGridRates::new(em, &grid.values()),
             grid: *grid,
             stages,
@@ -529,11 +531,12 @@ impl ModeProblem for ModalProblem<'_> {
             // Taken out of the thread-local while in use: fill_stage runs on rayon, and a worker
             // waiting inside it may start another fill on this thread (which then gets a fresh
             // buffer instead of a borrow conflict).
-            let mut b = SCRATCH.with(|c| std::mem::take(&mut *c.borrow_mut()));
             // Only the controls this stage has: the padding's cost is +inf, so the kernel, the
             // boundary lines and the forward pass never read its increments.
-            rates.fill_stage_unpadded(self.em, &s, u, nu, s.dt_s, &mut b, dx);
-            SCRATCH.with(|c| *c.borrow_mut() = b);
+            let mut slice = self.slices[m].lock().unwrap_or_else(|e| e.into_inner());
+            let (stage, levels) = &mut *slice;
+            rates.fill_stage_unpadded(self.em, &s, u, nu, s.dt_s, levels, dx);
+            *stage = if s.gear == 0 { usize::MAX } else { k };
             return Ok(());
         }
         for i in 0..grid.len() {
@@ -558,10 +561,17 @@ impl ModeProblem for ModalProblem<'_> {
         cost[..fk.len()].copy_from_slice(fk);
         cost[fk.len()..].fill(f64::INFINITY);
         let s = self.stage_in(k, m);
-        for (d, &f) in dx.iter_mut().zip(self.controls_n(k, m)) {
+        let u = self.controls_n(k, m);
+        dx[fk.len()..].fill(f64::INFINITY);
+        if let Some(rates) = self.rates.as_ref() {
+            let slice = self.slices[m].lock().unwrap_or_else(|e| e.into_inner());
+            if slice.0 == k && rates.row_at(self.em, &s, u, s.dt_s, &slice.1, x, dx) {
+                return Ok(());
+            }
+        }
+        for (d, &f) in dx.iter_mut().zip(u) {
             *d = s.dt_s * soc_rate_per_s(self.em, &s, f, x);
         }
-        dx[fk.len()..].fill(f64::INFINITY);
         Ok(())
     }
 }

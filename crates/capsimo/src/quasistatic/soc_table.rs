@@ -100,6 +100,54 @@ impl SocGridRates {
         self.fill_stage_impl(em, stage, controls_n, row_len, scale, None, levels_scratch, out);
     }
 
+    /// One row at an arbitrary soc `x` from the per-breakpoint rates `levels` that
+    /// [`SocGridRates::fill_stage`] left in its scratch for the same `stage` and `controls_n`
+    /// (the per-stage slice of f_EM): `out[u] = scale`·[`super::soc_rate_per_s`] by the same
+    /// operations, so the same bits as the point-by-point rate, at two reads per control
+    /// instead of a map evaluation. Returns false (and leaves `out` alone) where the slice
+    /// does not cover `x` (neutral, or a bracket outside the grid's breakpoints): evaluate
+    /// point by point there.
+    #[allow(clippy::too_many_arguments)]
+    pub fn row_at(
+        &self,
+        em: &dyn SocMap,
+        stage: &Stage,
+        controls_n: &[f64],
+        scale: f64,
+        levels: &[f64],
+        x: f64,
+        out: &mut [f64],
+    ) -> bool {
+        let nu = controls_n.len();
+        if stage.gear == 0 || out.len() < nu || levels.len() != (self.end - self.first) * nu {
+            return false;
+        }
+        let rule = |f: f64, r: f64| idle_rule(em, stage, effective_em_force_n(stage, f), x, r);
+        let head = &mut out[..nu];
+        match em.locate_soc(x) {
+            None => {
+                for (d, &f) in head.iter_mut().zip(controls_n) {
+                    *d = scale * rule(f, f64::NAN);
+                }
+            }
+            Some((i, 0.0)) if i >= self.first && i < self.end => {
+                let a = &levels[(i - self.first) * nu..(i - self.first + 1) * nu];
+                for ((d, &f), &ra) in head.iter_mut().zip(controls_n).zip(a) {
+                    *d = scale * rule(f, ra);
+                }
+            }
+            Some((i, t)) if t != 0.0 && i >= self.first && i + 2 <= self.end => {
+                let a = &levels[(i - self.first) * nu..(i - self.first + 1) * nu];
+                let c = &levels[(i + 1 - self.first) * nu..(i + 2 - self.first) * nu];
+                for (((d, &f), &ra), &rc) in head.iter_mut().zip(controls_n).zip(a).zip(c) {
+                    *d = scale * rule(f, (1.0 - t) * ra + t * rc);
+                }
+            }
+            Some(_) => return false,
+        }
+        true
+    }
+
     #[allow(clippy::too_many_arguments)]
     fn fill_stage_impl(
         &self,
@@ -327,6 +375,46 @@ pub(crate) mod tests {
         assert!(em.soc_dot_per_s(1, 1.0, 1000.0, 0.5).is_nan());
         assert!(em.soc_dot_per_s(1, 1.0, 1000.0, 0.42).is_nan());
         assert!(em.soc_dot_per_s(1, 1.0, 1000.0, 0.35).is_finite());
+    }
+
+    /// The row at an arbitrary soc from the stage's slice (what the boundary-line search and
+    /// the landing read) is the point-by-point rate bit for bit, on and between the
+    /// breakpoints, beside the window's edges and where f_EM has holes.
+    #[test]
+    fn rows_from_the_stage_slice_equal_point_by_point_rates_bit_for_bit() {
+        let q = synthetic_em_map();
+        let em = EmMap::new(&q).unwrap();
+        let grid: Vec<f64> = (0..=60).map(|i| 0.2 + 0.01 * i as f64).collect();
+        let rates = SocGridRates::new(&em, &grid).unwrap();
+        let u = test_controls();
+        let mut scratch = Vec::new();
+        let mut table = vec![0.0; grid.len() * u.len()];
+        let mut row = vec![0.0; u.len()];
+        let (mut used, mut compared) = (0, 0);
+        let xs: Vec<f64> = (0..=600)
+            .map(|i| 0.2 + 0.001 * i as f64)
+            .chain([0.2 + 1e-13, 0.8 - 1e-13])
+            .collect();
+        for s in test_stages() {
+            rates.fill_stage(&em, &s, &u, u.len(), s.dt_s, f64::INFINITY, &mut scratch, &mut table);
+            for &x in &xs {
+                if !rates.row_at(&em, &s, &u, s.dt_s, &scratch, x, &mut row) {
+                    assert_eq!(s.gear, 0, "the slice covers every soc of the window in gear");
+                    continue;
+                }
+                used += 1;
+                for (j, &f) in u.iter().enumerate() {
+                    let old = s.dt_s * soc_rate_per_s(&em, &s, f, x);
+                    assert!(
+                        old.to_bits() == row[j].to_bits() || (old.is_nan() && row[j].is_nan()),
+                        "stage {s:?} soc {x} F {f}: {} vs {old}",
+                        row[j]
+                    );
+                    compared += 1;
+                }
+            }
+        }
+        assert!(used > 0 && compared > used, "{used} rows, {compared} values");
     }
 
     #[test]
