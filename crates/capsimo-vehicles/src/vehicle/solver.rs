@@ -52,23 +52,21 @@ const DP_E: [f64; 7] = [
 ];
 
 impl Vehicle {
-    /// One RK4 step of length h with the discrete state frozen.
+    /// The three later RK4 stages k2..k4 of a step of length h from the current state with
+    /// the discrete state frozen. The state is read in place and updated in place by the
+    /// caller (no copy of the 22-field state in and out of each step).
     #[inline(always)]
-    fn rk4(&self, x: &mut X, h: f64, k1: &X) {
-        let d = self.st.d;
-        let inp = self.st.inp;
-        let a = self.st.a_ff;
-        let mut k2 = X::default();
-        let mut k3 = X::default();
-        let mut k4 = X::default();
+    fn rk4_stages(&self, h: f64, k1: &X) -> [X; 3] {
+        let (x, d, inp, a) = (&self.st.x.dy, &self.st.d, &self.st.inp, self.st.a_ff);
+        let mut k = [X::default(); 3];
         // the derivative reads only the controlled states: the quadratures need no stage values
-        let y = x.dy.plus_scaled(0.5 * h, &k1.dy);
-        self.deriv::<false>(&y, &d, &inp, a, &mut k2);
-        let y = x.dy.plus_scaled(0.5 * h, &k2.dy);
-        self.deriv::<false>(&y, &d, &inp, a, &mut k3);
-        let y = x.dy.plus_scaled(h, &k3.dy);
-        self.deriv::<false>(&y, &d, &inp, a, &mut k4);
-        x.rk4_update(h, k1, &k2, &k3, &k4);
+        let y = x.plus_scaled(0.5 * h, &k1.dy);
+        self.deriv::<false>(&y, d, inp, a, &mut k[0]);
+        let y = x.plus_scaled(0.5 * h, &k[0].dy);
+        self.deriv::<false>(&y, d, inp, a, &mut k[1]);
+        let y = x.plus_scaled(h, &k[1].dy);
+        self.deriv::<false>(&y, d, inp, a, &mut k[2]);
+        k
     }
 
     /// One attempted Dormand–Prince 5(4) step; returns the error norm (≤ 1 accepted), the new
@@ -199,9 +197,8 @@ impl Vehicle {
                 SolverKind::Rk4 => {
                     let n = (rem / solver.step_s - 1e-9).ceil().max(1.0);
                     let h = rem / n;
-                    let mut x = self.st.x;
-                    self.rk4(&mut x, h, &k1);
-                    self.st.x = x;
+                    let [k2, k3, k4] = self.rk4_stages(h, &k1);
+                    self.st.x.rk4_update(h, &k1, &k2, &k3, &k4);
                     self.st.t += h;
                 }
                 SolverKind::Dopri => {
