@@ -30,11 +30,11 @@ macro_rules! state_struct {
 
             /// The fields in declaration order, as a block for the element-wise arithmetic.
             #[inline(always)]
-            fn to_block(&self) -> [f64; Self::N] {
+            fn fields_block(&self) -> [f64; Self::N] {
                 [$(self.$f),*]
             }
 
-            /// The inverse of [`Self::to_block`].
+            /// The inverse of [`Self::fields_block`].
             #[inline(always)]
             fn from_block(b: [f64; Self::N]) -> Self {
                 let [$($f),*] = b;
@@ -47,7 +47,7 @@ macro_rules! state_struct {
             /// HEV's NEDC + WLTC run).
             #[inline(always)]
             pub fn rk4_update(&mut self, h6: f64, k1: &Self, k2: &Self, k3: &Self, k4: &Self) {
-                let (mut s, a1, a2, a3, a4) = (self.to_block(), k1.to_block(), k2.to_block(), k3.to_block(), k4.to_block());
+                let (mut s, a1, a2, a3, a4) = (self.fields_block(), k1.fields_block(), k2.fields_block(), k3.fields_block(), k4.fields_block());
                 for i in 0..Self::N {
                     s[i] += h6 * (a1[i] + 2.0 * a2[i] + 2.0 * a3[i] + a4[i]);
                 }
