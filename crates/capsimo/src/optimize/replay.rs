@@ -503,11 +503,11 @@ fn modal_report(
         l + r
     };
     let (mut worst, mut worst_t, mut sq, mut tw) = (f64::NEG_INFINITY, f64::NAN, 0.0, 0.0);
-    for i in 0..n {
+    for (i, &t) in time.iter().enumerate() {
         let e = (run.v_ref_mps[i] - run.v_w_mps[i]) * 3.6;
         if e > worst {
             worst = e;
-            worst_t = time[i];
+            worst_t = t;
         }
         let w = weight(i);
         sq += w * e * e;
