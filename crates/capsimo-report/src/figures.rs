@@ -269,7 +269,7 @@ pub fn switching_sweep(config: &str, points: &[capsimo::optimize::c1_sweep::Swit
         "fuel [l/100 km]"
     };
     let mut f = Figure::new(
-        &format!("switching_sweep_{config}"),
+        &capsimo::pipeline::sanitize(&format!("switching_sweep_{config}")),
         &format!("{config}: engine starts against fuel"),
         "engine starts over the cycle [-]",
         y_label,
@@ -351,6 +351,9 @@ mod tests {
             notes: vec![],
         };
         let f = switching_sweep("hev", &[p(0.0, 30, 4.0, Some(4.1)), p(1e-3, 5, 4.3, Some(4.2))]);
+        // a configuration name with a space or a dot still gives a valid figure id (file stem)
+        let named = switching_sweep("parallel HEV v1.2", &[p(0.0, 30, 4.0, None)]);
+        assert_eq!(named.id, "switching_sweep_parallel_HEV_v1_2");
         assert_eq!(f.series[0].x, vec![30.0, 5.0]);
         assert_eq!(f.series[0].y, vec![4.1, 4.2]);
         assert!(f.y_label.contains("corrected") && f.caption.contains("1.00 g"), "{f:?}");

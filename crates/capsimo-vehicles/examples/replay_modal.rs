@@ -179,6 +179,8 @@ fn main() {
         soc_max: o.soc_max,
         comm_step_s: comm,
         charge: Some(h.charge.clone()),
+        // the example's plans are charged measured costs or none
+        switching_physical: true,
     };
     let solve = |states: Vec<DpState>, start: SwitchCost, shift: Option<SwitchCost>| -> ModalOptimum {
         let mut oo = o.clone();

@@ -50,7 +50,19 @@ impl From<Error> for capsimo::Error {
     fn from(e: Error) -> Self {
         match e {
             Error::Param { file, field, message } => capsimo::Error::Config { file, field, message },
-            other => capsimo::Error::Other(other.to_string()),
+            Error::Data { file, line, message } => capsimo::Error::Parse {
+                file: file.into(),
+                line,
+                message,
+            },
+            Error::Io { file, source } => capsimo::Error::Io {
+                file: file.into(),
+                source,
+            },
+            Error::UnknownModel(name) => capsimo::Error::Resolve {
+                reference: name,
+                message: "no built-in model of that name; known: conventional, parallel".into(),
+            },
         }
     }
 }

@@ -27,7 +27,7 @@ fn the_parallel_hev_start_costs_fuel_and_charge() {
     let p = &r.points[0];
     assert!(p.start.gear >= 1, "{p:?}");
     assert!(p.start.soc < 0.0, "a start draws charge: {p:?}");
-    assert!(p.start.fuel_kg.abs() < 4.4e-3, "{p:?}");
+    assert!(p.start.fuel_kg > 0.0 && p.start.fuel_kg < 4.4e-3, "{p:?}");
     assert!(p.start.speed_dip_mps < 2.0 / 3.6, "{p:?}");
     assert!(p.start.duration_s > 0.0 && p.stop.duration_s > 0.0, "{p:?}");
     let sh = p.shift.expect("the built-in takes a gear request");

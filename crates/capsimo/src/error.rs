@@ -146,9 +146,9 @@ pub enum Error {
     /// Something this version does not do (`what` names it, `message` says what instead).
     #[error("{what} {message}")]
     Unsupported { what: String, message: String },
-    /// Anything else, with a message that says what and where.
-    #[error("{0}")]
-    Other(String),
+    /// A quasi-static map lacks the shape a job needs (axes in order, an output).
+    #[error("map '{map}': {message}")]
+    MapShape { map: String, message: String },
 }
 
 fn no_configuration(name: &Option<String>) -> String {

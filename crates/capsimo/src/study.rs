@@ -317,7 +317,7 @@ pub struct OptimizeSettings {
     /// Storage of the multi-state DP's cost-to-go (`f32`, the default, or `f64`).
     pub cost_storage: CostStorageSetting,
     /// A sweep of eq. 26's c1 [kg of fuel per start and per stop]: the multi-state optimum for
-    /// each value (engine starts against fuel, `switching_sweep.csv`); none by default.
+    /// each value (engine starts against fuel, `switching_sweep_<configuration>.csv`); none by default.
     pub c1_sweep_kg: Option<Vec<f64>>,
 }
 
@@ -344,6 +344,15 @@ impl OptimizeSettings {
     pub fn shift_kg(&self) -> SwitchCost {
         self.c2_kg.unwrap_or(SwitchCost::Kg(0.0))
     }
+    /// Whether every switching cost is physical: measured through the model, or zero (a cost in
+    /// kg is a penalty the user chose, not fuel the model burns).
+    pub fn switching_costs_physical(&self) -> bool {
+        let (a, b) = self.start_stop_kg();
+        [a, b, self.shift_kg()]
+            .iter()
+            .all(|c| *c == SwitchCost::Measured || *c == SwitchCost::Kg(0.0))
+    }
+
     /// Whether any switching cost is to be measured through the model.
     pub fn measures_switch_costs(&self) -> bool {
         let (a, b) = self.start_stop_kg();
@@ -700,6 +709,23 @@ impl Study {
                 "give either c1_kg (start and stop alike) or engine_start_kg / engine_stop_kg, not both",
             ));
         }
+        if o.measures_switch_costs() {
+            if let Some((i, c)) = self
+                .configurations
+                .iter()
+                .enumerate()
+                .find(|(_, c)| c.model.is_none() && c.powertrain == Powertrain::Parallel)
+            {
+                return Err(self.err(
+                    "optimize.c1_kg",
+                    format!(
+                        "a switching cost given as \"measured\" is measured through the model, and \
+                         configurations[{i}] ('{}') brings maps without a model: give the cost in kg",
+                        c.name
+                    ),
+                ));
+            }
+        }
         let switching =
             o.c1_kg.is_some() || o.engine_start_kg.is_some() || o.engine_stop_kg.is_some() || o.engine_start_soc != 0.0;
         if switching && !o.engine_state() {
@@ -954,6 +980,41 @@ mod tests {
         assert!(!c1.optimize.measures_switch_costs());
         let back = Study::from_toml(&m.effective_toml().unwrap(), "eff.toml", Path::new(".")).unwrap();
         assert_eq!(back.optimize, m.optimize);
+        assert!(
+            m.optimize.switching_costs_physical(),
+            "measured and zero costs are physical"
+        );
+        assert!(
+            !c1.optimize.switching_costs_physical(),
+            "3e-4 kg is a penalty the user chose"
+        );
+        // "measured" needs a model: a configuration of maps is refused at parse time, named
+        let maps_only = Study::from_toml(
+            &format!(
+                "{}\n[optimize]\nstates = [\"soc\", \"engine\"]\nc1_kg = \"measured\"\n",
+                std::fs::read_to_string(concat!(
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/../../studies/maps-from-elsewhere/study.toml"
+                ))
+                .unwrap()
+                .split("[optimize]")
+                .next()
+                .unwrap()
+            ),
+            "m.toml",
+            Path::new(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../../studies/maps-from-elsewhere"
+            )),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            maps_only.contains("m.toml")
+                && maps_only.contains("configurations[1]")
+                && maps_only.contains("optimize.c1_kg"),
+            "{maps_only}"
+        );
         for (extra, field) in [
             (
                 "[optimize]\nfinal_state = \"window\"\nsoc_final_max = 0.5\n",

@@ -8,8 +8,9 @@
 macro_rules! state_struct {
     ($(#[$m:meta])* $name:ident { $($(#[$fm:meta])* $f:ident,)* }) => {
         $(#[$m])*
-        // `repr(C)`: the fields lie in declaration order, so the field-wise operations below
-        // read and write one contiguous block (and vectorise)
+        // `repr(C)`: the fields lie in declaration order, as in the `[f64; N]` block the
+        // element-wise operations below copy them into, so that copy is a plain move the
+        // compiler can fold away; the arithmetic itself reads only the block
         #[derive(Debug, Clone, Copy, Default, PartialEq)]
         #[repr(C)]
         pub struct $name {

@@ -227,7 +227,7 @@ impl<'a> ModalProblem<'a> {
         controls_n
             .try_reserve_exact(cap)
             .and_then(|_| fuel_kg.try_reserve_exact(cap))
-            .map_err(|_| Error::Other(format!("cannot allocate the control sets ({cap} × 16 bytes)")))?;
+            .map_err(|_| Error::TooLarge(format!("cannot allocate the control sets ({cap} × 16 bytes)")))?;
         let mut offsets = Vec::with_capacity(n * modes + 1);
         let mut alive = Vec::with_capacity(n * modes);
         offsets.push(0);
@@ -658,7 +658,7 @@ pub fn modal_memory(stages: usize, setup: &ModalSetup) -> Result<ModeMemory> {
         setup.dp.control_points + 2,
         setup.storage,
     )
-    .map_err(|e| Error::Other(format!("memory estimate: {e}")))
+    .map_err(|e| Error::TooLarge(format!("memory estimate: {e}")))
 }
 
 /// The DP terminal for the multi-state problem (see [`FinalSoc`]).
@@ -928,7 +928,7 @@ pub fn evaluate_multi_state_with(
 pub fn simulate_modal(p: &ModalProblem<'_>, soc0: f64, modes: &[usize], f_em_n: &[f64]) -> Result<Run> {
     let n = p.stages.len();
     if modes.len() != n || f_em_n.len() != n {
-        return Err(Error::Other(format!(
+        return Err(Error::LengthMismatch(format!(
             "a plan of {} modes and {} forces for {n} stages",
             modes.len(),
             f_em_n.len()

@@ -227,6 +227,10 @@ pub struct ModalReplaySettings {
     pub comm_step_s: f64,
     /// The study's charge correction (one-state DP's regression), for the corrected fuel.
     pub charge: Option<super::charge::ChargeCorrection>,
+    /// Whether the switching costs the plan was charged are physical (each measured through the
+    /// model, or zero): then the fuel they stand for belongs to the prediction the replay is held
+    /// to; a penalty chosen for drivability does not (the prediction is the plan's fuel alone).
+    pub switching_physical: bool,
 }
 
 /// How a replay of a plan went (issue 12 item 5).
@@ -246,7 +250,11 @@ pub struct ReplayReport {
     /// The plan's quasi-static fuel [kg] and the DP's criterion (fuel + switching costs) [kg].
     pub plan_fuel_kg: f64,
     pub plan_criterion_kg: f64,
-    /// (corrected replay fuel − plan criterion) / plan criterion [%].
+    /// The prediction the replay is held to [kg]: the plan's fuel corrected to the reference soc
+    /// from its own final soc, plus the fuel of its switches when their costs are physical
+    /// ([`ModalReplaySettings::switching_physical`]).
+    pub predicted_corrected_kg: Option<f64>,
+    /// (corrected replay fuel − prediction) / prediction [%].
     pub corrected_vs_plan_percent: Option<f64>,
     /// Largest shortfall behind the cycle [km/h] and when [s]; RMS of v_ref − v_w [km/h].
     pub worst_speed_deficit_kmh: f64,
@@ -348,7 +356,7 @@ pub fn replay_modal(
         || plan.run.split.len() != n_st
         || plan.run.soc.len() != n_st + 1
     {
-        return Err(Error::Other(format!(
+        return Err(Error::LengthMismatch(format!(
             "replay of the multi-state plan: {n_st} stages, {} EM forces, {} engine states, {} gears, {} splits, \
              {} soc values",
             plan.f_em_n.len(),
@@ -554,6 +562,17 @@ fn modal_report(
         .charge
         .as_ref()
         .and_then(|c| c.corrected_kg(fuel_kg, soc_final));
+    let predicted = settings
+        .charge
+        .as_ref()
+        .and_then(|c| c.corrected_kg(plan.run.fuel_kg, plan.run.soc_final()))
+        .map(|p| {
+            if settings.switching_physical {
+                p + (plan.criterion_kg - plan.run.fuel_kg)
+            } else {
+                p
+            }
+        });
     ReplayReport {
         fuel_kg,
         distance_m,
@@ -565,7 +584,8 @@ fn modal_report(
         corrected_fuel_kg: corrected,
         plan_fuel_kg: plan.run.fuel_kg,
         plan_criterion_kg: plan.criterion_kg,
-        corrected_vs_plan_percent: corrected.map(|c| 100.0 * (c - plan.criterion_kg) / plan.criterion_kg),
+        predicted_corrected_kg: predicted,
+        corrected_vs_plan_percent: corrected.zip(predicted).map(|(c, p)| 100.0 * (c - p) / p),
         worst_speed_deficit_kmh: worst,
         worst_speed_deficit_t_s: worst_t,
         speed_error_rms_kmh: if tw > 0.0 { (sq / tw).sqrt() } else { f64::NAN },
@@ -694,6 +714,7 @@ mod tests {
                 soc_max: 0.52,
                 comm_step_s: 0.1,
                 charge: Some(charge),
+                switching_physical: true,
             },
             p,
             plan,

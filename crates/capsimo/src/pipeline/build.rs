@@ -163,7 +163,7 @@ pub fn figures_of(study: &Study, e: &Evaluated) -> Vec<FuelFigure> {
         let mut f = figure(
             study,
             c,
-            "multi-state optimum (engine state a DP state, eq. 26)",
+            "multi-state optimum (eq. 26)",
             "quasi-static",
             m.run.fuel_kg,
             m.run.distance_m,
@@ -182,7 +182,7 @@ pub fn figures_of(study: &Study, e: &Evaluated) -> Vec<FuelFigure> {
         let mut f = figure(
             study,
             c,
-            "multi-state optimum replayed in the dynamic model",
+            "multi-state optimum replayed",
             "dynamic",
             rep.fuel_kg,
             rep.distance_m,
@@ -206,8 +206,15 @@ pub fn figures_of(study: &Study, e: &Evaluated) -> Vec<FuelFigure> {
             rep.planned_starts
         ));
         if let Some(p) = rep.corrected_vs_plan_percent {
-            f.notes
-                .push(format!("charge-corrected fuel {p:+.2} % against the DP's criterion"));
+            f.notes.push(format!(
+                "charge-corrected fuel {p:+.2} % against the plan's prediction (its fuel corrected from its own \
+                 final soc{})",
+                if study.optimize.switching_costs_physical() {
+                    ", plus the measured fuel of its switches"
+                } else {
+                    "; its switching costs are penalties, not fuel"
+                }
+            ));
         }
         f.notes.extend(rep.notes.iter().cloned());
         out.push(f);

@@ -250,11 +250,16 @@ fn evaluate_one(
                         let o = &study.optimize;
                         let settings = crate::optimize::ModalReplaySettings {
                             soc_initial: o.soc_initial,
-                            soc_target: o.soc_final,
+                            // a window has no one target: the plan's own end is what the replay tracks
+                            soc_target: match o.final_state {
+                                crate::study::FinalState::Window => ms.run.soc_final(),
+                                _ => o.soc_final,
+                            },
                             soc_min: o.soc_min,
                             soc_max: o.soc_max,
                             comm_step_s: study.simplify.comm_step_s,
                             charge: Some(h.charge.clone()),
+                            switching_physical: o.switching_costs_physical(),
                         };
                         Some(crate::optimize::replay_modal(
                             &mut m, d.cycle, &h.stages, ms, &settings,

@@ -11,12 +11,12 @@ use crate::map::{names, ForceLimits, QuasiStaticMap};
 use crate::{Error, Result};
 
 fn axis(q: &QuasiStaticMap, name: &str, what: &str) -> Result<usize> {
-    q.map.grid().axis_index(name).ok_or_else(|| {
-        Error::Other(format!(
-            "map '{}' has no '{name}' axis (the {what}); its axes are {:?}",
-            q.meta.kind,
+    q.map.grid().axis_index(name).ok_or_else(|| Error::MapShape {
+        map: q.meta.kind.clone(),
+        message: format!(
+            "has no '{name}' axis (the {what}); its axes are {:?}",
             q.map.axes().iter().map(|a| a.name()).collect::<Vec<_>>()
-        ))
+        ),
     })
 }
 
@@ -173,15 +173,15 @@ impl<'a> IceMap<'a> {
             axis(q, names::FORCE, "wheel force")?,
         ];
         if q.map.axes().len() != 3 || at != [0, 1, 2] {
-            return Err(Error::Other(format!(
-                "map '{}' must have exactly the axes gear, v_w, f_w in this order",
-                q.meta.kind
-            )));
+            return Err(Error::MapShape {
+                map: q.meta.kind.clone(),
+                message: "must have exactly the axes gear, v_w, f_w in this order".into(),
+            });
         }
-        let out = q
-            .map
-            .output_index(names::MDOT_F)
-            .ok_or_else(|| Error::Other(format!("map '{}' has no output '{}'", q.meta.kind, names::MDOT_F)))?;
+        let out = q.map.output_index(names::MDOT_F).ok_or_else(|| Error::MapShape {
+            map: q.meta.kind.clone(),
+            message: format!("has no output '{}'", names::MDOT_F),
+        })?;
         let lines = SpeedLines {
             q,
             out,
@@ -277,15 +277,15 @@ impl Drain<'_> {
             axis(q, names::SOC, "state of charge")?,
         ];
         if q.map.axes().len() != 3 || at != [0, 1, 2] {
-            return Err(Error::Other(format!(
-                "map '{}' must have exactly the axes gear, v_w, soc in this order",
-                q.meta.kind
-            )));
+            return Err(Error::MapShape {
+                map: q.meta.kind.clone(),
+                message: "must have exactly the axes gear, v_w, soc in this order".into(),
+            });
         }
-        let out = q
-            .map
-            .output_index(names::DSOC_DT)
-            .ok_or_else(|| Error::Other(format!("map '{}' has no output '{}'", q.meta.kind, names::DSOC_DT)))?;
+        let out = q.map.output_index(names::DSOC_DT).ok_or_else(|| Error::MapShape {
+            map: q.meta.kind.clone(),
+            message: format!("has no output '{}'", names::DSOC_DT),
+        })?;
         Ok(Drain { q, out })
     }
 
@@ -338,15 +338,15 @@ impl<'a> EmMap<'a> {
             axis(q, names::SOC, "state of charge")?,
         ];
         if q.map.axes().len() != 4 || at != [0, 1, 2, 3] {
-            return Err(Error::Other(format!(
-                "map '{}' must have exactly the axes gear, v_w, f_w, soc in this order",
-                q.meta.kind
-            )));
+            return Err(Error::MapShape {
+                map: q.meta.kind.clone(),
+                message: "must have exactly the axes gear, v_w, f_w, soc in this order".into(),
+            });
         }
-        let out = q
-            .map
-            .output_index(names::DSOC_DT)
-            .ok_or_else(|| Error::Other(format!("map '{}' has no output '{}'", q.meta.kind, names::DSOC_DT)))?;
+        let out = q.map.output_index(names::DSOC_DT).ok_or_else(|| Error::MapShape {
+            map: q.meta.kind.clone(),
+            message: format!("has no output '{}'", names::DSOC_DT),
+        })?;
         let lines = SpeedLines {
             q,
             out,

@@ -705,7 +705,7 @@ pub fn simulate_parallel(
     f_em_n: &[f64],
 ) -> Result<Run> {
     if f_em_n.len() != stages.len() {
-        return Err(Error::Other(format!(
+        return Err(Error::LengthMismatch(format!(
             "policy has {} EM forces for {} stages",
             f_em_n.len(),
             stages.len()
