@@ -860,6 +860,10 @@ mod tests {
     fn the_multi_state_dp_is_estimated_and_checked() {
         use crate::study::DpState;
         let mut s = with_limit(Study::default_study().unwrap(), 8.0);
+        // the paper's one-state problem alone (the default study also solves the multi-state one)
+        s.optimize.states = vec![DpState::Soc];
+        s.optimize.c1_kg = None;
+        s.optimize.c1_sweep_kg = None;
         let e = StudyEstimate::new(&plan_for(&s, false));
         assert!(e.lines.iter().all(|l| l.what != "multi-state DP"), "soc only: no line");
         s.optimize.states = vec![DpState::Soc, DpState::Engine, DpState::Gear];
