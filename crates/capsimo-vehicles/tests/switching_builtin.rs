@@ -35,12 +35,16 @@ fn the_parallel_hev_start_costs_fuel_and_charge() {
     assert!(r.notes.is_empty(), "{:?}", r.notes);
 }
 
-/// The conventional car cannot switch its engine off: refused with the role named.
+/// The conventional car cannot switch its engine off: refused naming the model, a role it lacks
+/// (the first of soc, ice_enable and the split command the measurement needs) and what for.
 #[test]
 fn the_conventional_car_has_no_engine_start_to_measure() {
     let study = Study::default_study().unwrap();
     let setup = SwitchMeasureSetup::from_study(&study, &[1, 2, 3, 4, 5]);
     let mut m = bound("conventional");
     let e = measure_switch_costs(&mut m, &[14.0], &setup).unwrap_err().to_string();
-    assert!(e.contains("ice_enable") && e.contains("engine start"), "{e}");
+    assert!(
+        e.contains("builtin:conventional") && e.contains("is not bound") && e.contains("engine start"),
+        "{e}"
+    );
 }
